@@ -1,0 +1,65 @@
+"""The flat float64 state vector, its named slices, and the common parameter/output slots.
+
+State ``x`` (all vehicles)::
+
+    x[0:3]    p_N      position of the reference point (the CG for rigid vehicles), NED, m
+    x[3:6]    v_N      velocity of that point, NED, m/s
+    x[6:10]   q_NB     attitude quaternion [w, x, y, z], FRD body -> NED
+    x[10:13]  w_B      body rates [p, q, r], rad/s
+    x[13]     charge   battery charge used, mAh
+    x[14:]    actuator states in physical units (rotor speed rad/s, deflection or tilt rad)
+
+Parameters are a tuple ``(scalars, ...)`` of float64 arrays; ``scalars[0:ENV_N]`` is the
+environment, the same for every vehicle, the rest is the vehicle's own.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+POS = slice(0, 3)
+VEL = slice(3, 6)
+QUAT = slice(6, 10)
+RATE = slice(10, 13)
+I_Q0 = 6
+I_W0 = 10
+I_CHARGE = 13
+I_ACT0 = 14
+
+# environment slots of params[0]
+ENV_G = 0          # gravity, m/s^2 (down)
+ENV_RHO = 1        # air density override, kg/m^3; negative: ISA at the vehicle's altitude
+ENV_WIND = 2       # 2..4 wind velocity, NED, m/s
+ENV_ALT0 = 5       # altitude MSL of the NED origin (home), m
+ENV_N = 6
+
+# outputs(t, x, u, params) slots
+OUT_SF_B = 0       # 0..2 specific force (non-gravitational force / mass), body FRD, m/s^2
+OUT_AIRSPEED = 3   # true airspeed of the CG, m/s
+OUT_ALPHA = 4      # angle of attack atan2(w, u) of the air-relative velocity, rad
+OUT_BETA = 5       # sideslip asin(v/V), rad
+OUT_POWER = 6      # electrical power drawn from the battery, W
+OUT_CG_N = 7       # 7..9 composite CG, NED, m
+OUT_RHO = 10       # air density used, kg/m^3
+OUT_N = 11
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """One actuator: command range (normalised) and its physical state.
+
+    ``state = scale * command`` at steady state (first-order lag ``tau_s``).
+    """
+    name: str
+    unit: str            # unit of the physical state, e.g. "rad/s", "rad"
+    cmd_min: float
+    cmd_max: float
+    scale: float         # physical units per unit command
+    tau_s: float
+
+    @property
+    def column(self) -> str:
+        return f"act_{self.name}"
+
+
+def n_states(n_actuators: int) -> int:
+    return I_ACT0 + n_actuators
