@@ -12,9 +12,11 @@ Coefficients (per segment):
   ``k = 1/(pi e AR)``;
 * separated flow (flat plate), ``CL_s = CD90 sin(a_e) cos(a_e)``, ``CD_s = CD0 + CD90 sin^2(a_e)``
   (Hoerner; Khan & Nahon 2016, as PX4 SIH ``aero.hpp``);
-* blend ``s = (1 + tanh((sin|a_w| - sin a_stall)/(w cos a_stall)))/2`` on the angle to the
-  nearest chord direction ``a_w`` (flow from the leading *or* the trailing edge), so reversed
-  flow is handled too;
+* blend ``s = S(1/2 + (sin|a_w| - sin a_stall)/(4 w cos a_stall))`` with the C2 "smootherstep"
+  ``S(t) = t^3 (6t^2 - 15t + 10)`` on [0, 1] (0 below, 1 above: fully attached flow for
+  ``|a_w| < a_stall - 2w``, a flat plate above ``a_stall + 2w``, like ``(1 + tanh)/2`` of width
+  ``w`` but without a transcendental call per strip), on the angle to the nearest chord direction
+  ``a_w`` (flow from the leading *or* the trailing edge), so reversed flow is handled too;
 * centre of pressure ``x_cp/c = 1/2 - cos(a)/4`` from the leading edge: 1/4 chord in attached
   flow, mid-chord at 90 deg, 3/4 chord (the aerodynamic quarter chord of the reversed section)
   at 180 deg; flap hinge moment ``dCm = Cm_delta delta (1 - s)`` about the quarter chord.
@@ -50,6 +52,16 @@ SEG_NCOL = 21
 
 
 @jit_inline
+def smootherstep(t: float) -> float:
+    """``t^3 (6 t^2 - 15 t + 10)`` clamped to [0, 1]: C2, 0 at t <= 0, 1 at t >= 1."""
+    if t <= 0.0:
+        return 0.0
+    if t >= 1.0:
+        return 1.0
+    return t * t * t * (t * (6.0 * t - 15.0) + 10.0)
+
+
+@jit_inline
 def section_coefficients(sin_a: float, cos_a: float, sin_d: float, cos_d: float,
                          seg: np.ndarray, k: int) -> tuple[float, float, float, float]:
     """``(CL, CD, x_cp/c, 1 - s)`` of segment ``seg[k]`` at angle of attack ``a`` and effective
@@ -60,7 +72,7 @@ def section_coefficients(sin_a: float, cos_a: float, sin_d: float, cos_d: float,
     sc = se * ce
     # the angle to the nearest chord direction a_w has sin(a_w) = |sin a|; blending on the sine
     # (slope-matched at the stall angle) avoids an atan2 per segment
-    s = 0.5 * (1.0 + math.tanh((abs(sin_a) - seg[k, SEG_SSTALL]) / seg[k, SEG_WSTALL]))
+    s = smootherstep(0.5 + 0.25 * (abs(sin_a) - seg[k, SEG_SSTALL]) / seg[k, SEG_WSTALL])
     cl_a = seg[k, SEG_CLA] * sc
     cd_a = seg[k, SEG_CD0] + seg[k, SEG_KIND] * cl_a * cl_a
     cl_s = seg[k, SEG_CD90] * sc

@@ -240,6 +240,7 @@ class Tailsitter(Vehicle):
     """The built-in ``tailsitter``: parameters from ``tailsitter.toml`` (or another file)."""
 
     name = "tailsitter"
+    hover_trim_commands = ("motor_left", "motor_right")
     derivatives_into = derivatives_into
     step_n_impl = step_n
     outputs_impl = outputs

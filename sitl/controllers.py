@@ -1,0 +1,38 @@
+"""Actuator sources: whatever produces the vehicle's normalised commands.
+
+The built-in controllers and (later) the MAVLink transports implement the same interface, so the
+runner does not know who is flying.
+"""
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+
+class ActuatorSource(Protocol):
+    """Produces normalised actuator commands (vehicle actuator order)."""
+
+    #: update period in physics steps, or None for commands that never change
+    period_steps: int | None
+
+    def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
+        """Commands at the start of the run."""
+
+    def update(self, t_us: int, x: np.ndarray) -> np.ndarray:
+        """Commands from now until the next update."""
+
+
+class OpenLoop:
+    """Fixed commands for the whole run."""
+
+    period_steps = None
+
+    def __init__(self, u: np.ndarray):
+        self.u = np.asarray(u, dtype=float).copy()
+
+    def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
+        return self.u
+
+    def update(self, t_us: int, x: np.ndarray) -> np.ndarray:
+        return self.u

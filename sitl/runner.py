@@ -1,0 +1,200 @@
+"""Headless runs: scenario -> vehicle, controller, clock -> ``log.csv`` and ``summary.json``.
+
+The log and the summary are written even when the run fails; the log holds no wall-clock data,
+so the same scenario and seed give a byte-identical log.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from vehicle_models import Environment, Vehicle, load_vehicle
+from vehicle_models import state as S
+from vehicle_models.frames import euler_to_quat, normalize_quat, quat_to_euler
+
+from .clock import SimClock
+from .controllers import ActuatorSource, OpenLoop
+from .scenario import Scenario, check_against_vehicle
+
+BASE_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
+                "qw", "qx", "qy", "qz", "roll_deg", "pitch_deg", "yaw_deg",
+                "p_rad_s", "q_rad_s", "r_rad_s", "airspeed_m_s", "alpha_deg", "beta_deg",
+                "cg_north_m", "cg_east_m", "cg_down_m", "energy_mAh", "power_W"]
+
+
+@dataclass
+class RunResult:
+    exit_code: int
+    summary: dict
+    message: str
+
+
+def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
+    """Vehicle (with the scenario's environment), initial state and actuator source."""
+    vehicle = load_vehicle(sc.vehicle, origin=sc.path)
+    check_against_vehicle(sc, vehicle.actuators)
+    vehicle.set_environment(Environment(sc.gravity_m_s2, sc.air_density_kg_m3, sc.wind_ned_m_s,
+                                        sc.home_alt_msl_m))
+    if sc.quaternion_wxyz is not None:
+        q = normalize_quat(np.array(sc.quaternion_wxyz))
+    else:
+        q = euler_to_quat(*(math.radians(a) for a in sc.euler_deg))
+    if sc.trim == "hover":
+        from vehicle_models.trim import hover_trim
+        u, _, _ = hover_trim(vehicle, q, list(vehicle.hover_trim_commands),
+                             altitude_m=-sc.position_ned_m[2], fixed=sc.commands)
+        u = np.array(u)
+    else:
+        u = vehicle.command_vector(sc.commands)
+    act = vehicle.steady_actuator_states(u)
+    for name, cmd in sc.initial_actuators.items():
+        i = vehicle.actuator_names.index(name)
+        act[i] = vehicle.steady_actuator_states(vehicle.command_vector({name: cmd}))[i]
+    x = vehicle.initial_state(sc.position_ned_m, q, sc.velocity_ned_m_s, sc.rates_frd_rad_s,
+                              act, on_ground=sc.on_ground)
+    return vehicle, x, OpenLoop(u)
+
+
+class CsvLog:
+    """The run log: fixed columns, ``%.10g`` numbers, flushed on close."""
+
+    def __init__(self, path: Path, columns: list[str]):
+        self.columns = columns
+        self.f: TextIO = open(path, "w", buffering=1 << 16, newline="\n")
+        self.f.write(",".join(columns) + "\n")
+        self.rows = 0
+        self.last: list[float] | None = None
+
+    def write(self, row: list[float]) -> None:
+        self.f.write(",".join(f"{v:.10g}" for v in row) + "\n")
+        self.rows += 1
+        self.last = row
+
+    def close(self) -> None:
+        self.f.flush()
+        self.f.close()
+
+
+def log_row(vehicle: Vehicle, t_s: float, x: np.ndarray, u: np.ndarray) -> list[float]:
+    out = vehicle.outputs(t_s, x, u)
+    roll, pitch, yaw = quat_to_euler(x[S.QUAT])
+    return ([t_s, *x[0:10], math.degrees(roll), math.degrees(pitch), math.degrees(yaw), *x[10:13],
+             out[S.OUT_AIRSPEED], math.degrees(out[S.OUT_ALPHA]), math.degrees(out[S.OUT_BETA]),
+             *out[S.OUT_CG_N:S.OUT_CG_N + 3], x[S.I_CHARGE], out[S.OUT_POWER]]
+            + list(x[S.I_ACT0:]) + list(u))
+
+
+def _first_bad_step(vehicle: Vehicle, x_good: np.ndarray, u: np.ndarray, dt: float, n: int,
+                    t0: float) -> tuple[int, list[str]]:
+    """Re-run a chunk step by step from its last finite state: (steps until bad, bad names)."""
+    x = x_good.copy()
+    names = vehicle.state_names()
+    for k in range(1, n + 1):
+        vehicle.step(x, u, dt, 1, t0 + (k - 1) * dt)
+        bad = ~np.isfinite(x)
+        if bad.any():
+            return k, [f"{names[i]} = {x[i]}" for i in np.flatnonzero(bad)]
+    return n, []
+
+
+class Progress:
+    """A one-line progress display on an interactive terminal (none in CI logs)."""
+
+    def __init__(self, enabled: bool, total_s: float, stream: TextIO = sys.stderr):
+        self.enabled, self.total, self.stream = enabled, total_s, stream
+        self.t_wall0 = self.last = time.perf_counter()
+
+    def update(self, t_s: float) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self.last < 0.25:
+            return
+        self.last = now
+        rtf = t_s / max(now - self.t_wall0, 1e-9)
+        self.stream.write(f"\r  t = {t_s:8.2f} / {self.total:.2f} s   {rtf:7.1f}x real time ")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            self.stream.write("\r" + " " * 60 + "\r")
+            self.stream.flush()
+
+
+def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> RunResult:
+    """Run ``sc`` headless; write ``out_dir/log.csv`` and ``out_dir/summary.json``.
+
+    Raises :class:`vehicle_models.ConfigError` before anything runs if the scenario does not fit
+    its vehicle; any failure after that is reported in the result (exit code 1).
+    """
+    vehicle, x, source = build(sc)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    clock = SimClock(sc.physics_rate_hz)
+    dt = clock.dt_s
+    n_total = round(sc.duration_s * sc.physics_rate_hz)
+    per_log = sc.physics_rate_hz // sc.log_rate_hz
+    chunk = per_log if source.period_steps is None else math.gcd(per_log, source.period_steps)
+    columns = BASE_COLUMNS + [a.column for a in vehicle.actuators] + [f"cmd_{a.name}" for a in vehicle.actuators]
+    log = CsvLog(out / "log.csv", columns)
+    bar = Progress(progress, sc.duration_s)
+    t_wall0 = time.perf_counter()
+    exit_code, message = 0, "completed"
+    alt = [-x[2], -x[2]]
+    u = source.reset(0, x)
+    try:
+        log.write(log_row(vehicle, 0.0, x, u))
+        while clock.step_index < n_total:
+            n = min(chunk, n_total - clock.step_index)
+            x_prev = x.copy()
+            vehicle.step(x, u, dt, n, clock.t_s)
+            if not np.isfinite(x).all():
+                k, bad = _first_bad_step(vehicle, x_prev, u, dt, n, clock.t_s)
+                clock.advance(k)
+                exit_code = 1
+                message = (f"state became non-finite at t = {clock.t_s:.6f} s (step {clock.step_index}): "
+                           + ", ".join(bad))
+                log.write(log_row(vehicle, clock.t_s, x_prev, u))
+                break
+            clock.advance(n)
+            alt[0], alt[1] = min(alt[0], -x[2]), max(alt[1], -x[2])
+            if clock.step_index % per_log == 0 or clock.step_index == n_total:
+                log.write(log_row(vehicle, clock.t_s, x, u))
+                bar.update(clock.t_s)
+            if source.period_steps is not None and clock.step_index % source.period_steps == 0:
+                u = source.update(clock.t_us, x)
+    except KeyboardInterrupt:
+        exit_code, message = 130, f"interrupted at t = {clock.t_s:.3f} s"
+    finally:
+        log.close()
+        bar.done()
+        wall = time.perf_counter() - t_wall0
+        final = dict(zip(columns, log.last)) if log.last else {}
+        summary = {
+            "ok": exit_code == 0,
+            "exit_code": exit_code,
+            "message": message,
+            "scenario": sc.path,
+            "vehicle": vehicle.name,
+            "seed": sc.seed,
+            "physics_rate_hz": sc.physics_rate_hz,
+            "duration_s": sc.duration_s,
+            "simulated_s": clock.t_s,
+            "steps": clock.step_index,
+            "log_rows": log.rows,
+            "energy_mAh": final.get("energy_mAh"),
+            "min_altitude_m": alt[0],
+            "max_altitude_m": alt[1],
+            "wall_time_s": wall,
+            "real_time_factor": clock.t_s / wall if wall > 0 else None,
+            "final": final,
+        }
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+    return RunResult(exit_code, summary, message)
