@@ -15,7 +15,7 @@ from typing import TextIO
 
 import numpy as np
 
-from vehicle_models import Environment, Vehicle, load_vehicle
+from vehicle_models import ConfigError, Environment, Vehicle, load_vehicle
 from vehicle_models import state as S
 from vehicle_models.frames import euler_to_quat, normalize_quat, quat_to_euler
 
@@ -46,11 +46,13 @@ def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
         q = normalize_quat(np.array(sc.quaternion_wxyz))
     else:
         q = euler_to_quat(*(math.radians(a) for a in sc.euler_deg))
-    if sc.trim == "hover":
+    free = [c for c in vehicle.hover_trim_commands if c not in sc.commands]
+    if sc.trim == "hover" and free:
         from vehicle_models.trim import hover_trim
-        u, _, _ = hover_trim(vehicle, q, list(vehicle.hover_trim_commands),
-                             altitude_m=-sc.position_ned_m[2], fixed=sc.commands)
-        u = np.array(u)
+        u, _, res = hover_trim(vehicle, q, free, altitude_m=-sc.position_ned_m[2], fixed=sc.commands)
+        if res > 1e-6:
+            raise ConfigError(sc.path, "controller.trim", f"an attitude the vehicle can hover at with "
+                              f"{', '.join(free)} (trim residual {res:.3g} m/s^2)")
     else:
         u = vehicle.command_vector(sc.commands)
     act = vehicle.steady_actuator_states(u)

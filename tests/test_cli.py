@@ -130,3 +130,34 @@ def test_console_script_end_to_end_no_traceback(tmp_path):
     p = subprocess.run([sys.executable, "-m", "sitl.cli", "run", str(sc)], capture_output=True,
                        text=True, timeout=120, cwd=tmp_path)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "motor_left" in p.stderr
+
+
+def test_hover_trim_scenario_holds_position(tmp_path, capsys):
+    """Open-loop hover from the computed trim: the equilibrium holds (no drift over 3 s)."""
+    sc = write(tmp_path, """
+vehicle = "tailsitter"
+duration_s = 3.0
+[initial]
+position_ned_m = [0.0, 0.0, -100.0]
+euler_deg = [0.0, 90.0, 0.0]
+[controller]
+trim = "hover"
+commands = { elevon_left = 0.0, elevon_right = 0.0 }
+""")
+    code, _, err = run_cli(["run", str(sc), "--out", str(tmp_path / "o"), "--quiet"], capsys)
+    assert code == 0, err
+    f = json.loads((tmp_path / "o" / "summary.json").read_text())["final"]
+    assert abs(f["down_m"] + 100.0) < 1e-6 and abs(f["vd_m_s"]) < 1e-6
+    assert 0.3 < f["cmd_motor_left"] == f["cmd_motor_right"] < 0.9
+
+
+def test_hover_trim_impossible_attitude_is_exit_2(tmp_path, capsys):
+    sc = write(tmp_path, """
+vehicle = "tailsitter"
+[initial]
+euler_deg = [0.0, -90.0, 0.0]
+[controller]
+trim = "hover"
+""")
+    code, _, err = run_cli(["run", str(sc), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "controller.trim" in err and "residual" in err
