@@ -107,20 +107,23 @@ def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarr
 def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:
     """ZYX Euler angles (roll, pitch, yaw) in rad from ``q_NB``.
 
-    Pitch from ``asin`` of the clipped DCM element, so a quaternion at exactly +-90 deg returns a
-    finite answer; there roll and yaw are not separable and the whole heading goes to yaw.
+    Pitch from ``atan2(-R20, hypot(R00, R10))`` (accurate near +-90 deg, unlike ``asin``); within
+    1e-9 of +-90 deg roll and yaw are not separable and the whole heading goes to yaw.
     """
     w, a, b, c = q[0], q[1], q[2], q[3]
     s = 2.0 * (w * b - a * c)
-    if s >= 1.0 - 1e-12 or s <= -1.0 + 1e-12:
+    r00 = 1.0 - 2.0 * (b * b + c * c)
+    r10 = 2.0 * (a * b + w * c)
+    cp = math.sqrt(r00 * r00 + r10 * r10)   # |cos(pitch)|, well conditioned near +-90 deg
+    if cp < 1e-9:
         pitch = math.copysign(0.5 * math.pi, s)
         # Gimbal lock: yaw absorbs the rotation about the vertical, roll = 0.
         yaw = -2.0 * math.copysign(1.0, s) * math.atan2(a, w)
         yaw = math.atan2(math.sin(yaw), math.cos(yaw))
         return 0.0, pitch, yaw
+    pitch = math.atan2(s, cp)
     roll = math.atan2(2.0 * (w * a + b * c), 1.0 - 2.0 * (a * a + b * b))
-    pitch = math.asin(s)
-    yaw = math.atan2(2.0 * (w * c + a * b), 1.0 - 2.0 * (b * b + c * c))
+    yaw = math.atan2(r10, r00)
     return roll, pitch, yaw
 
 

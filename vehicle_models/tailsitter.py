@@ -25,7 +25,7 @@ from .jit import jit, jit_inline
 
 from . import aero, contact, integrator, propeller
 from . import state as S
-from .atmosphere import isa
+from .atmosphere import RHO0_KG_M3, isa
 from .frames import quat_derivative, rot_b2n, rot_n2b
 from .errors import ConfigError
 from .params import ParamReader
@@ -154,9 +154,10 @@ def _wrench(x, u, params, dx):
     fx -= hq * p[P_CDA] * vx
     fy -= hq * p[P_CDA + 1] * vy
     fz -= hq * p[P_CDA + 2] * vz
-    mx -= p[P_KW] * w0
-    my -= p[P_KW + 1] * w1
-    mz -= p[P_KW + 2] * w2
+    kd = rho / RHO0_KG_M3  # the damping is aerodynamic: it scales with density
+    mx -= kd * p[P_KW] * w0
+    my -= kd * p[P_KW + 1] * w1
+    mz -= kd * p[P_KW + 2] * w2
 
     c = contact.contact_wrench(x, pts, p[P_REACH], p[P_CK], p[P_CC], p[P_MU], p[P_CT])
     fx += c[0]
