@@ -10,8 +10,17 @@ from typing import Protocol
 import numpy as np
 
 
+class SourceError(Exception):
+    """The actuator source cannot go on (e.g. the autopilot stopped answering): exit code 1."""
+
+
 class ActuatorSource(Protocol):
-    """Produces normalised actuator commands (vehicle actuator order)."""
+    """Produces normalised actuator commands (vehicle actuator order).
+
+    The runner calls ``reset`` once, then ``update`` every ``period_steps`` physics steps with
+    the simulation time and state, and ``close`` at the end whatever happened.  ``update`` may
+    raise :class:`SourceError` to stop the run (the log and summary are still written).
+    """
 
     #: update period in physics steps, or None for commands that never change
     period_steps: int | None
@@ -21,6 +30,12 @@ class ActuatorSource(Protocol):
 
     def update(self, t_us: int, x: np.ndarray) -> np.ndarray:
         """Commands from now until the next update."""
+
+    def close(self) -> None:
+        """Release what the source holds (sockets, threads)."""
+
+    def stats(self) -> dict:
+        """Figures for the summary (counters, warnings)."""
 
 
 class OpenLoop:
@@ -36,3 +51,9 @@ class OpenLoop:
 
     def update(self, t_us: int, x: np.ndarray) -> np.ndarray:
         return self.u
+
+    def close(self) -> None:
+        pass
+
+    def stats(self) -> dict:
+        return {}

@@ -20,7 +20,7 @@ from vehicle_models import state as S
 from vehicle_models.frames import euler_to_quat, normalize_quat, quat_to_euler
 
 from .clock import SimClock
-from .controllers import ActuatorSource, OpenLoop
+from .controllers import ActuatorSource, OpenLoop, SourceError
 from .scenario import Scenario, check_against_vehicle
 
 BASE_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
@@ -172,9 +172,12 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
                 bar.update(clock.t_s)
             if source.period_steps is not None and clock.step_index % source.period_steps == 0:
                 u = source.update(clock.t_us, x)
+    except SourceError as e:
+        exit_code, message = 1, f"t = {clock.t_s:.6f} s (step {clock.step_index}): {e}"
     except KeyboardInterrupt:
         exit_code, message = 130, f"interrupted at t = {clock.t_s:.3f} s"
     finally:
+        source.close()
         log.close()
         bar.done()
         wall = time.perf_counter() - t_wall0
@@ -197,6 +200,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
             "wall_time_s": wall,
             "real_time_factor": clock.t_s / wall if wall > 0 else None,
             "final": final,
+            "source": source.stats(),
         }
         (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
     return RunResult(exit_code, summary, message)
