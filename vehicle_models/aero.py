@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from .jit import jit, jit_inline
+from .jit import jit_inline
 
 # Columns of a segment table row (float64[n_seg, SEG_NCOL]).
 SEG_R = 0          # 0..2  quarter-chord point in body FRD, m (from the CG)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from .jit import jit, jit_inline
+from .jit import jit_inline
 
 from .frames import rot_b2n, rot_n2b
 

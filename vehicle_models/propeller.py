@@ -58,7 +58,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-from .jit import jit, jit_inline
+from .jit import jit_inline
 
 DATA_FILE = Path(__file__).parent / "data" / "apc_12x5.csv"
 J_STEP = 0.01          # uniform J grid spacing

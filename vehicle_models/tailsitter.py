@@ -59,8 +59,7 @@ P_TAU_EL = P_SPIN + 2       # 2 elevon lift effectiveness (shared by that elevon
 P_REACH = P_TAU_EL + 2      # largest distance of a contact point from the CG, m
 P_N = P_REACH + 1
 
-# actuator order: motors first (PX4 outputs 0-1), then elevons
-A_ML, A_MR, A_EL, A_ER = 0, 1, 2, 3
+# actuator order: motor_left, motor_right, elevon_left, elevon_right
 N_ACT = 4
 NX = S.I_ACT0 + N_ACT
 
@@ -104,7 +103,7 @@ def _wrench(x, u, params, dx):
     shaft_w = 0.0
     for i in range(2):
         om = x[a0 + i]
-        rx, ry, rz = p[P_PROP_R + 3 * i], p[P_PROP_R + 3 * i + 1], p[P_PROP_R + 3 * i + 2]
+        ry, rz = p[P_PROP_R + 3 * i + 1], p[P_PROP_R + 3 * i + 2]  # hub x: no moment arm for thrust along x
         v_ax = vx + w1 * rz - w2 * ry  # inflow along +x_B at the hub
         thrust, torque, power = propeller.prop_thrust_torque(om, v_ax, rho, diam, table)
         s = p[P_SPIN + i]

@@ -10,7 +10,6 @@ A vehicle module provides three jitted functions of the same shape (python-contr
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -131,12 +130,3 @@ class Vehicle:
                  "qw", "qx", "qy", "qz", "p_rad_s", "q_rad_s", "r_rad_s", "energy_mAh"]
                 + [a.column for a in self.actuators])
 
-
-def finite_or_raise(x: np.ndarray, names: list[str]) -> str | None:
-    """Name of the first non-finite state, or None."""
-    bad = np.flatnonzero(~np.isfinite(x))
-    return names[bad[0]] if bad.size else None
-
-
-def deg(x: float) -> float:
-    return x * 180.0 / math.pi
