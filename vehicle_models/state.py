@@ -33,7 +33,8 @@ ENV_ALT0 = 5       # altitude MSL of the NED origin (home), m
 ENV_N = 6
 
 # outputs(t, x, u, params) slots
-OUT_SF_B = 0       # 0..2 specific force (non-gravitational force / mass), body FRD, m/s^2
+OUT_SF_B = 0       # 0..2 specific force at the reference point (the IMU), body FRD, m/s^2:
+                   #      its inertial acceleration minus gravity (rigid body: F_B / m)
 OUT_AIRSPEED = 3   # true airspeed of the CG, m/s
 OUT_ALPHA = 4      # angle of attack atan2(w, u) of the air-relative velocity, rad
 OUT_BETA = 5       # sideslip asin(v/V), rad

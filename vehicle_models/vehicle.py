@@ -18,7 +18,11 @@ import numpy as np
 
 from . import state as S
 from .contact import static_sink_m
+from .errors import ConfigError
 from .frames import rot_b2n
+from .params import ParamReader
+
+N_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls[]
 
 
 @dataclass(frozen=True)
@@ -38,10 +42,56 @@ class Environment:
         return env
 
 
+@dataclass(frozen=True)
+class ControlChannel:
+    """One autopilot output driving one actuator: ``command = scale * controls[index]``."""
+    index: int          # position in HIL_ACTUATOR_CONTROLS.controls (PX4 output PWM_MAIN_FUNC<index+1>)
+    actuator: int       # position in Vehicle.actuators
+    scale: float        # +1, or -1 where PX4's positive direction is the opposite of ours
+
+
+@dataclass(frozen=True)
+class ControlMap:
+    """Autopilot outputs -> normalised actuator commands (the vehicle file's ``[px4]`` table)."""
+    airframe: str       # the PX4 airframe whose outputs this follows
+    channels: tuple[ControlChannel, ...]
+
+
+def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: str = "px4") -> ControlMap | None:
+    """Read ``[prefix]`` (``airframe``) and its ``[[prefix.output]]`` rows, or None if absent.
+
+    Each row: ``actuator = "<name>"``, ``control_index_nd`` (0..15), ``scale_nd`` (+1 or -1).
+    Every actuator may appear once; unmapped actuators stay at zero command.
+    """
+    n = r.count(f"{prefix}.output")
+    if n == 0:
+        return None
+    names = [a.name for a in actuators]
+    airframe = r.str(f"{prefix}.airframe")
+    channels, used_idx, used_act = [], set(), set()
+    for i in range(n):
+        k = f"{prefix}.output[{i}]."
+        name = r.str(k + "actuator")
+        if name not in names or name in used_act:
+            raise ConfigError(r.path, k + "actuator", f"an actuator of this vehicle not mapped twice ({', '.join(names)}), got {name!r}")
+        idx = r.float(k + "control_index_nd", 0, N_CONTROLS - 1)
+        if idx != int(idx) or int(idx) in used_idx:
+            raise ConfigError(r.path, k + "control_index_nd", f"a whole number in 0..{N_CONTROLS - 1} used once, got {idx:g}")
+        scale = r.float(k + "scale_nd")
+        if scale not in (1.0, -1.0):
+            raise ConfigError(r.path, k + "scale_nd", f"1 or -1, got {scale:g}")
+        used_idx.add(int(idx))
+        used_act.add(name)
+        channels.append(ControlChannel(int(idx), names.index(name), scale))
+    return ControlMap(airframe, tuple(channels))
+
+
 class Vehicle:
     """Base class; a subclass sets the jitted functions and builds ``params`` from its file."""
 
     name: str = ""
+    #: how an external autopilot's outputs drive the actuators (None: no autopilot mapping)
+    control_map: ControlMap | None = None
     derivatives_into: Callable
     step_n_impl: Callable
     outputs_impl: Callable
@@ -115,15 +165,45 @@ class Vehicle:
         return x
 
     def place_on_ground(self, x: np.ndarray) -> None:
-        """Set ``down`` so the vehicle rests at its static sink on the flat ground, at rest."""
-        q = x[S.QUAT]
-        downs = np.array([rot_b2n(*q, *p)[2] for p in self.contact_points_B])
+        """Put the vehicle at rest on the flat ground, in static equilibrium on its contact points.
+
+        First guess: the lowest points share the weight equally (sink ``m g / (n k)``).  Then the
+        height and a small tilt about North and East are solved so that the vertical acceleration
+        and the angular accelerations about the horizontal axes vanish (``least_squares`` on the
+        vehicle's own derivatives, actuators held at their states), so a vehicle whose CG is not
+        centred over its feet starts settled instead of rocking.
+        """
+        from scipy.optimize import least_squares
+
+        from .frames import quat_mul, quat_to_dcm
+
+        q0 = np.array(x[S.QUAT])
+        downs = np.array([rot_b2n(*q0, *p)[2] for p in self.contact_points_B])
         lowest = downs.max()
         n_touch = int(np.sum(downs > lowest - 1e-9))
-        sink = static_sink_m(self.mass_kg, self.gravity_m_s2, self.contact_k_N_m, n_touch)
-        x[2] = -lowest + sink
+        x[2] = -lowest + static_sink_m(self.mass_kg, self.gravity_m_s2, self.contact_k_N_m, n_touch)
         x[S.VEL] = 0.0
         x[S.RATE] = 0.0
+        u = np.array([s / a.scale if a.scale else 0.0 for s, a in zip(x[S.I_ACT0:], self.actuators)])
+        d0 = float(x[2])
+
+        def trial(z: np.ndarray) -> np.ndarray:
+            xt = x.copy()
+            xt[2] = d0 + z[0]
+            h = 0.5 * np.array([0.0, z[1], z[2], 0.0])     # small rotation about N and E
+            h[0] = np.sqrt(1.0 - h[1] ** 2 - h[2] ** 2)
+            xt[S.QUAT] = quat_mul(h, q0)
+            return xt
+
+        def residual(z: np.ndarray) -> np.ndarray:
+            xt = trial(z)
+            dx = self.derivatives(0.0, xt, u)
+            wdot_N = quat_to_dcm(xt[S.QUAT]) @ dx[S.RATE]
+            return np.array([dx[5], wdot_N[0] * 0.1, wdot_N[1] * 0.1])
+
+        sol = least_squares(residual, np.zeros(3), xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                            bounds=([-0.05, -0.2, -0.2], [0.05, 0.2, 0.2]))
+        x[:] = trial(sol.x)
 
     def state_names(self) -> list[str]:
         return (["north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
