@@ -634,6 +634,7 @@ class Tiltwing(Vehicle):
     """The built-in ``tiltwing``: parameters from ``tiltwing.toml`` (or another file)."""
 
     name = "tiltwing"
+    hover_trim_commands = ("motor_1", "motor_2", "motor_3", "motor_4")
     derivatives_into = derivatives_into
     step_n_impl = step_n
     outputs_impl = outputs
