@@ -1,0 +1,54 @@
+"""Gain tables cached on disk, keyed by a hash of everything they depend on.
+
+The key hashes the vehicle's parameter arrays (bytes), the controller settings and a format
+version, so a changed vehicle file, weight or corridor rebuilds the table and an unchanged one
+loads it.  Location: ``$VTOL_SITL_CACHE`` or ``~/.cache/vtol-sitl``.  Writes are atomic
+(temporary file + rename), so parallel runs (a process pool) never read half a file.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("VTOL_SITL_CACHE") or Path.home() / ".cache" / "vtol-sitl")
+
+
+def key(params: tuple, settings: dict[str, Any], kind: str) -> str:
+    """Hex digest of the vehicle parameters, the settings (JSON) and the table kind."""
+    h = hashlib.sha256()
+    h.update(f"{kind}:{FORMAT_VERSION}".encode())
+    for a in params:
+        a = np.ascontiguousarray(a)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    h.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:32]
+
+
+def cached(params: tuple, settings: dict[str, Any], kind: str,
+           build: Callable[[], dict[str, np.ndarray]]) -> tuple[dict[str, np.ndarray], bool]:
+    """The table ``build()`` would make, from disk when present; returns ``(arrays, was_cached)``."""
+    path = cache_dir() / f"{kind}-{key(params, settings, kind)}.npz"
+    if path.is_file():
+        try:
+            with np.load(path) as z:
+                return {k: z[k] for k in z.files}, True
+        except (OSError, ValueError):
+            pass  # a corrupt file is rebuilt below
+    arrays = build()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    with os.fdopen(fd, "wb") as f:
+        np.savez(f, **arrays)
+    os.replace(tmp, path)
+    return arrays, False
