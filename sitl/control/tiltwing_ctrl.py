@@ -1,0 +1,691 @@
+"""Built-in tilt-wing controller: trim corridor, gain-scheduled LQR and the paper's reference scheduler.
+
+Daud Filho & Belo (2023) ("the paper"), sections 4-6, made into an :class:`sitl.controllers.ActuatorSource`.
+See ``docs/tiltwing_transition.md`` for the design, the weights and the comparison with the paper's Table 2.
+
+Trim corridor (paper section 4): level flight at 100 m, heading north, speeds 0..20 m/s by 0.1 and 21..30 by 1.
+Lateral states, rates, rudder, ailerons zero; flap and elevator 0 (not used for trim); rotor pairs symmetric
+(rotor 1 = rotor 2, rotor 3 = rotor 4: with the quad-X spins the lateral equations then vanish identically).
+Unknowns: pitch theta, wing tilt, canard tilt, wing-rotor speed, front-rotor speed; 3 longitudinal equations
+(u_dot, w_dot, q_dot).  Two extra conditions per stage:
+
+* hover (U = 0): theta = 0, canard 90 deg (the paper's hover), wing 90 deg -> square in (omega_w, omega_f);
+* region 1 (0 < U < ``U_raise``): theta = 0 (main-body angle of attack 0, the paper's first region) and
+  canard 5 deg -> square in (wing tilt, omega_w, omega_f), solved by ``scipy.optimize.root`` (hybrid Powell);
+* region 2 (U >= ``U_raise`` = 16.7 m/s, where the paper's wing reaches its maximum lift and the canard is
+  raised): minimum electrical power over (theta <= 0, canard >= 5 deg) subject to the three equations (SLSQP),
+  then polished by the square root solve in (wing tilt, omega_w, omega_f) with theta and canard held, so
+  eq. (43) ends below 1e-20.  Two continuation branches: upwards from U_raise (raised canard) and downwards
+  from the 30 m/s optimum (wing-borne, ends where the wing reaches its maximum lift, ~22 m/s); each speed
+  takes the lower-power valid one.
+
+Every point starts from the previous one (continuation).  The paper's Nelder-Mead on eq. (43) is measured
+against the root solve in :func:`solver_comparison`.
+
+Linearisation: central differences of ``vehicle.derivatives`` in reduced coordinates
+``z = (u, v, w, p, q, r, phi, theta, psi, h, actuator states)`` (body-axis velocities from v_N through the
+quaternion, ZYX Euler angles), actuator states included (the rotor lag 0.098 s and tilt lag 0.52 s are
+inside the bandwidth the attitude loop needs, so they are designed for, not neglected).  Rotors and ailerons
+in symmetric/antisymmetric pairs; the symmetric ones go to the longitudinal model, the antisymmetric ones to
+the lateral model (an exact decoupling at a symmetric trim point).
+"""
+from __future__ import annotations
+
+import bisect
+import math
+import time
+
+import numpy as np
+
+from vehicle_models import state as S
+
+from . import cache
+from .linear import lqr
+from .setpoints import Schedule
+
+# --------------------------------------------------------------------------------------------------------------
+# settings (all of them enter the cache key)
+
+SETTINGS = {
+    "version": 3,
+    "altitude_m": 100.0,
+    "U_raise_m_s": 16.7,            # region 2 from here (paper: wing at max lift, canard raised)
+    "canard_start_deg": 5.0,        # canard at the start of the transition (paper)
+    "theta_max_deg": 0.0,           # region 2: main-body alpha <= 0 (paper: negative body alpha)
+    "theta_min_deg": -15.0,
+    "front_rotor_min_frac": 0.2,    # trims keep the front rotors >= 20 % of max speed (authority both ways)
+    "cruise_starts": [[0.0, 5.0, 12.0, 0.7, 0.35], [0.0, 12.0, 15.0, 0.9, 0.5], [-4.0, 20.0, 8.0, 0.9, 0.5]],
+    "stage2_from_m_s": 2.0,         # Table 3: surfaces active from 2.0 m/s
+    # Bryson's rule: maximum acceptable deviations
+    "max_long": {"u": 1.0, "w": 0.5, "q": 0.2, "theta": 0.02, "h": 0.5},
+    "max_lat": {"v": 0.5, "p": 0.2, "r": 0.2, "phi": 0.05, "psi": 0.1},
+    "max_act_state": 1.0,           # actuator states (rad, or rad/s / 1000): nearly free
+    "max_cmd": {"motor": 0.15, "surface": 0.5, "canard": 0.111},
+}
+
+KIND = "tiltwing_lqr"
+
+
+def corridor_speeds() -> np.ndarray:
+    """0..20 m/s by 0.1 m/s, then 21..30 m/s by 1 m/s (paper section 4): 211 points."""
+    return np.round(np.concatenate([np.arange(0.0, 20.0 + 1e-9, 0.1), np.arange(21.0, 30.0 + 1e-9, 1.0)]), 6)
+
+
+# indices into the reduced state z and the transformed inputs
+Z_NAMES = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "h",
+           "dw", "dc", "df", "de", "dr", "da_s", "da_d", "ow_s", "ow_d", "of_s", "of_d"]
+V_NAMES = ["Uw", "Uc", "Uf", "Ue", "Ur", "Ua_s", "Ua_d", "Uw_s", "Uw_d", "Uf_s", "Uf_d"]
+ZI = {n: i for i, n in enumerate(Z_NAMES)}
+VI = {n: i for i, n in enumerate(V_NAMES)}
+LONG_Z = [ZI[n] for n in ("u", "w", "q", "theta", "h", "dw", "dc", "df", "de", "ow_s", "of_s")]
+LAT_Z = [ZI[n] for n in ("v", "p", "r", "phi", "psi", "dr", "da_d", "ow_d", "of_d")]
+LONG_V2 = [VI[n] for n in ("Uc", "Uf", "Ue", "Uw_s", "Uf_s")]
+LAT_V2 = [VI[n] for n in ("Ur", "Ua_d", "Uw_d", "Uf_d")]
+LONG_V1 = [VI[n] for n in ("Uw_s", "Uf_s")]
+LAT_V1 = [VI[n] for n in ("Uw_d", "Uf_d")]
+
+# input transform: actuator commands u (vehicle order) = T_U @ v
+T_U = np.zeros((11, 11))
+T_U[0, 0] = T_U[1, 1] = T_U[2, 2] = T_U[3, 3] = T_U[4, 4] = 1.0
+T_U[5, 5], T_U[5, 6] = 1.0, 1.0      # aileron_left = a_s + a_d
+T_U[6, 5], T_U[6, 6] = 1.0, -1.0     # aileron_right = a_s - a_d
+T_U[7, 7], T_U[7, 8] = 1.0, 1.0      # motor_1 (wing right) = w_s + w_d
+T_U[8, 7], T_U[8, 8] = 1.0, -1.0     # motor_2 (wing left)
+T_U[9, 9], T_U[9, 10] = 1.0, 1.0     # motor_3 (front right)
+T_U[10, 9], T_U[10, 10] = 1.0, -1.0  # motor_4 (front left)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# trim
+
+class _TrimModel:
+    """Fast residuals of level flight (preallocated arrays, the jitted right-hand side called directly)."""
+
+    def __init__(self, vehicle, altitude_m: float):
+        self.v = vehicle
+        self.f = type(vehicle).derivatives_into
+        self.params = vehicle.params
+        self.k = np.array([a.scale for a in vehicle.actuators])
+        self.x = np.zeros(vehicle.n_states)
+        self.x[2] = -altitude_m
+        self.u = np.zeros(len(vehicle.actuators))
+        self.dx = np.empty(vehicle.n_states)
+        self.nfev = 0
+
+    def set(self, U, th, dw, dc, ww, wf):
+        x, u, k = self.x, self.u, self.k
+        x[3] = U
+        x[6], x[8] = math.cos(0.5 * th), math.sin(0.5 * th)
+        x[7] = x[9] = 0.0
+        a0 = S.I_ACT0
+        x[a0], x[a0 + 1] = dw, dc
+        x[a0 + 7] = x[a0 + 8] = ww
+        x[a0 + 9] = x[a0 + 10] = wf
+        u[0], u[1] = dw / k[0], dc / k[1]
+        u[7] = u[8] = ww / k[7]
+        u[9] = u[10] = wf / k[9]
+        return x, u
+
+    def acc(self, U, th, dw, dc, ww, wf) -> np.ndarray:
+        """(u_dot, v_dot, w_dot, p_dot, q_dot, r_dot): body-axis accelerations (w = 0) of eq. (43)."""
+        x, u = self.set(U, th, dw, dc, ww, wf)
+        self.f(0.0, x, u, self.params, self.dx)
+        self.nfev += 1
+        d = self.dx
+        c, s = math.cos(th), math.sin(th)
+        return np.array([c * d[3] - s * d[5], d[4], s * d[3] + c * d[5], d[10], d[11], d[12]])
+
+    def cost(self, *a) -> float:
+        r = self.acc(*a)
+        return float(r @ r)
+
+    def power(self, *a) -> float:
+        x, u = self.set(*a)
+        return float(self.v.outputs(0.0, x, u)[S.OUT_POWER])
+
+
+def _square_solve(tm: _TrimModel, U, th, dc, z0):
+    """(wing tilt, omega_w, omega_f) for given theta and canard: scipy root (hybrid Powell)."""
+    from scipy.optimize import root
+    sc = np.array([1.0, 1000.0, 1000.0])
+
+    def f(y):
+        r = tm.acc(U, th, y[0], dc, y[1] * 1000.0, y[2] * 1000.0)
+        return np.array([r[0], r[2], r[4]])
+    s = root(f, np.asarray(z0) / sc, method="hybr", options={"xtol": 1e-14})
+    return s.x * sc
+
+
+def _region2(tm: _TrimModel, U, z0, st, kmax):
+    """Minimum power over (theta, canard) with the three longitudinal equations as constraints (SLSQP)."""
+    from scipy.optimize import minimize
+    D = math.radians
+
+    def unpack(z):
+        return U, z[0], z[1], z[2], z[3] * 1000.0, z[4] * 1000.0
+
+    def g(z):
+        r = tm.acc(*unpack(z))
+        return np.array([r[0], r[2], r[4]])
+
+    p0 = tm.power(*unpack(z0))
+
+    def P(z):
+        return tm.power(*unpack(z)) / p0
+    bounds = [(D(st["theta_min_deg"]), D(st["theta_max_deg"])), (0.0, 0.5 * math.pi),
+              (D(st["canard_start_deg"]), D(60.0)), (0.05, kmax / 1000.0),
+              (st["front_rotor_min_frac"] * kmax / 1000.0, kmax / 1000.0)]
+    s = minimize(P, z0, method="SLSQP", constraints=[{"type": "eq", "fun": g}], bounds=bounds,
+                 options={"ftol": 1e-10, "maxiter": 200})
+    return s.x
+
+
+def _region2_point(tm, U, z, st, kmax):
+    """Region-2 trim from the neighbour ``z`` (theta, dw, dc, ww, wf), or None if it does not trim."""
+    zs = _region2(tm, U, np.array([z[0], z[1], z[2], z[3] / 1000.0, z[4] / 1000.0]), st, kmax)
+    y = _square_solve(tm, U, zs[0], zs[2], [zs[1], zs[3] * 1000.0, zs[4] * 1000.0])
+    zn = np.array([zs[0], y[0], zs[2], y[1], y[2]])
+    lo = st["front_rotor_min_frac"] * kmax * 0.999
+    if tm.cost(U, *zn) > 1e-20 or not (0.0 <= zn[1] <= 0.5 * math.pi) or zn[4] < lo or zn[3] > kmax:
+        return None
+    return zn
+
+
+def trim_corridor(vehicle, settings: dict = SETTINGS) -> dict[str, np.ndarray]:
+    """The level-flight trim points (module docstring): arrays speed, theta, u (commands), x (states), j, power."""
+    st = settings
+    tm = _TrimModel(vehicle, st["altitude_m"])
+    kmax = float(tm.k[7])
+    D = math.radians
+    speeds = corridor_speeds()
+    n = len(speeds)
+    out_th, out_u, out_x = np.zeros(n), np.zeros((n, 11)), np.zeros((n, vehicle.n_states))
+    out_j, out_p = np.zeros(n), np.zeros(n)
+    zs_all = np.zeros((n, 5))
+    # hover
+    y = _square_solve_hover(tm)
+    zs_all[0] = [0.0, 0.5 * math.pi, 0.5 * math.pi, y[0], y[1]]      # theta, dw, dc, ww, wf
+    z = zs_all[0]
+    i2 = int(np.searchsorted(speeds, st["U_raise_m_s"] - 1e-9))
+    for i in range(1, i2):                       # region 1, upwards from hover
+        dc = D(st["canard_start_deg"])
+        y = _square_solve(tm, speeds[i], 0.0, dc, [z[1], z[3], z[4]])
+        z = zs_all[i] = [0.0, y[0], dc, y[1], y[2]]
+    # region 2: downwards from the top speed (its minimum-power point from a few starts), continuation
+    best, zt = None, None
+    for g in st["cruise_starts"]:
+        zg = _region2(tm, speeds[-1], np.array([D(g[0]), D(g[1]), D(g[2]), g[3], g[4]]), st, kmax)
+        yg = _square_solve(tm, speeds[-1], zg[0], zg[2], [zg[1], zg[3] * 1000.0, zg[4] * 1000.0])
+        zg = np.array([zg[0], yg[0], zg[2], yg[1], yg[2]])
+        pg = tm.power(speeds[-1], *zg)
+        if tm.cost(speeds[-1], *zg) < 1e-20 and (best is None or pg < best):
+            best, zt = pg, zg
+    down = {}
+    z = zt
+    for i in range(n - 1, i2 - 1, -1):           # the wing-borne branch, downwards until it ends
+        zn = _region2_point(tm, speeds[i], z, st, kmax)
+        if zn is None:
+            break
+        z = down[i] = zn
+    z = zs_all[i2 - 1]
+    for i in range(i2, n):                       # the raised-canard branch, upwards from U_raise
+        zn = _region2_point(tm, speeds[i], z, st, kmax) if (i not in down or i - 1 not in down) else None
+        if zn is not None:
+            z = zn
+        if zn is None or (i in down and tm.power(speeds[i], *down[i]) < tm.power(speeds[i], *zn)):
+            z = down[i]
+        zs_all[i] = z
+    for i, U in enumerate(speeds):
+        z = zs_all[i]
+        x, u = tm.set(U, *z)
+        out_th[i] = z[0]
+        out_u[i] = u
+        out_x[i] = x
+        out_j[i] = tm.cost(U, *z)
+        out_p[i] = tm.power(U, *z)
+    return {"speed": speeds, "theta": out_th, "u": out_u, "x": out_x, "j": out_j, "power": out_p}
+
+
+def _square_solve_hover(tm):
+    from scipy.optimize import root
+
+    def f(y):
+        r = tm.acc(0.0, 0.0, 0.5 * math.pi, 0.5 * math.pi, y[0] * 1000.0, y[1] * 1000.0)
+        return np.array([r[2], r[4]])
+    s = root(f, [0.8, 0.8], method="hybr", options={"xtol": 1e-14})
+    return s.x * 1000.0
+
+
+def solver_comparison(vehicle, speeds=(0.1, 5.0, 12.0, 16.6), settings: dict = SETTINGS,
+                      cold: bool = False) -> list[dict]:
+    """Nelder-Mead on eq. (43) (the paper's sequential simplex) vs the root solve, region-1 points.
+
+    Both start from the same guess: the trim of the corridor point 0.1 m/s below (the continuation step),
+    or with ``cold`` the hover trim (no continuation).
+    """
+    from scipy.optimize import minimize
+    st = settings
+    tm = _TrimModel(vehicle, st["altitude_m"])
+    dc = math.radians(st["canard_start_deg"])
+    y = _square_solve_hover(tm)
+    prev = {0.0: np.array([0.5 * math.pi, y[0], y[1]])}
+    rows = []
+    grid = corridor_speeds()
+    z = prev[0.0]
+    want = set(np.round(speeds, 6))
+    for U in grid[1:]:
+        if U > max(speeds) + 1e-9:
+            break
+        if U in want:
+            sc = np.array([1.0, 1000.0, 1000.0])
+            tm.nfev = 0
+            t0 = time.perf_counter()
+            g0 = prev[0.0] if cold else z
+            s = minimize(lambda q, U=U: tm.cost(U, 0.0, q[0], dc, q[1] * 1000.0, q[2] * 1000.0), g0 / sc,
+                         method="Nelder-Mead",
+                         options={"xatol": 1e-12, "fatol": 1e-22, "maxiter": 20000, "maxfev": 20000})
+            t_nm, f_nm, n_nm = time.perf_counter() - t0, float(s.fun), tm.nfev
+            tm.nfev = 0
+            t0 = time.perf_counter()
+            yr = _square_solve(tm, U, 0.0, dc, g0)
+            t_rt, n_rt = time.perf_counter() - t0, tm.nfev
+            f_rt = tm.cost(U, 0.0, yr[0], dc, yr[1], yr[2])
+            rows.append({"U": float(U), "nm_time_s": t_nm, "nm_cost": f_nm, "nm_nfev": n_nm,
+                         "root_time_s": t_rt, "root_cost": f_rt, "root_nfev": n_rt})
+        z = _square_solve(tm, U, 0.0, dc, z)
+    return rows
+
+
+# --------------------------------------------------------------------------------------------------------------
+# linearisation in reduced coordinates
+
+def _euler_quat(phi, th, psi):
+    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+    cp, sp = math.cos(0.5 * th), math.sin(0.5 * th)
+    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def _dcm(q):
+    w, a, b, c = q
+    return np.array([[1 - 2 * (b * b + c * c), 2 * (a * b - w * c), 2 * (a * c + w * b)],
+                     [2 * (a * b + w * c), 1 - 2 * (a * a + c * c), 2 * (b * c - w * a)],
+                     [2 * (a * c - w * b), 2 * (b * c + w * a), 1 - 2 * (a * a + b * b)]])
+
+
+def reduced_model(vehicle, x0: np.ndarray, u0: np.ndarray, theta0: float):
+    """``(F, z0, v0)``: ``z_dot = F(z, v)`` in the reduced coordinates (module docstring) at a trim point."""
+    f = type(vehicle).derivatives_into
+    params = vehicle.params
+    n = vehicle.n_states
+    Tinv = np.linalg.inv(T_U)
+    U0 = float(np.hypot(x0[3], x0[4]))
+    vB0 = np.array([U0 * math.cos(theta0), 0.0, U0 * math.sin(theta0)])
+    a0 = S.I_ACT0
+    act0 = x0[a0:]
+    z0 = np.zeros(21)
+    z0[0:3] = vB0
+    z0[7] = theta0
+    z0[9] = -x0[2]
+    z0[10:21] = Tinv @ act0          # same transform as the inputs (states in physical units)
+    v0 = Tinv @ u0
+    dx = np.empty(n)
+
+    def F(z, v):
+        q = _euler_quat(z[6], z[7], z[8])
+        R = _dcm(q)
+        x = np.zeros(n)
+        x[2] = -z[9]
+        x[3:6] = R @ z[0:3]
+        x[6:10] = q
+        x[10:13] = z[3:6]
+        x[a0:] = T_U @ z[10:21]
+        u = T_U @ v
+        f(0.0, x, u, params, dx)
+        out = np.empty(21)
+        w = z[3:6]
+        a = R.T @ dx[3:6]
+        ub, vb, wb = z[0], z[1], z[2]
+        out[0] = a[0] - (w[1] * wb - w[2] * vb)
+        out[1] = a[1] - (w[2] * ub - w[0] * wb)
+        out[2] = a[2] - (w[0] * vb - w[1] * ub)
+        out[3:6] = dx[10:13]
+        phi, th = z[6], z[7]
+        p, qq, r = w
+        out[6] = p + math.tan(th) * (qq * math.sin(phi) + r * math.cos(phi))
+        out[7] = qq * math.cos(phi) - r * math.sin(phi)
+        out[8] = (qq * math.sin(phi) + r * math.cos(phi)) / math.cos(th)
+        out[9] = -x[5]
+        out[10:21] = Tinv @ dx[a0:]
+        return out
+    return F, z0, v0
+
+
+def _steps():
+    hz = np.full(21, 1e-5)
+    hz[ZI["h"]] = 1e-3
+    for n in ("ow_s", "ow_d", "of_s", "of_d"):
+        hz[ZI[n]] = 1e-2
+    hv = np.full(11, 1e-6)
+    return hz, hv
+
+
+def _weights(names, maxdev, st):
+    q = []
+    for nm in names:
+        m = maxdev.get(nm)
+        if m is None:
+            m = st["max_act_state"] * (1000.0 if nm.startswith("o") else 1.0)
+        q.append(1.0 / (m * m))
+    return np.diag(q)
+
+
+def _rweights(vnames, st):
+    r = []
+    for nm in vnames:
+        if nm.startswith(("Uw_", "Uf_")):
+            m = st["max_cmd"]["motor"]
+        elif nm == "Uc":
+            m = st["max_cmd"]["canard"]
+        else:
+            m = st["max_cmd"]["surface"]
+        r.append(1.0 / (m * m))
+    return np.diag(r)
+
+
+def gain_tables(vehicle, corridor: dict, settings: dict = SETTINGS) -> dict[str, np.ndarray]:
+    """LQR at every trim point: K_long (n, 5, 11) and K_lat (n, 4, 9) on the transformed inputs.
+
+    Stage 1 (U < 2.0 m/s, Table 3) uses only the rotor inputs: the surface rows of K are zero there.
+    Also returns the closed-loop poles (complex, padded with nan) and the speeds.
+    """
+    from .linear import jacobians
+    st = settings
+    n = len(corridor["speed"])
+    Kl, Kt = np.zeros((n, 5, 11)), np.zeros((n, 4, 9))
+    El = np.full((n, 11), np.nan + 0j)
+    Et = np.full((n, 9), np.nan + 0j)
+    hz, hv = _steps()
+    ln = [Z_NAMES[i] for i in LONG_Z]
+    tn = [Z_NAMES[i] for i in LAT_Z]
+    Ql = _weights(ln, st["max_long"], st)
+    Qt = _weights(tn, st["max_lat"], st)
+    for i in range(n):
+        F, z0, v0 = reduced_model(vehicle, corridor["x"][i], corridor["u"][i], corridor["theta"][i])
+        A, B = jacobians(F, z0, v0, hz, hv)
+        stage2 = corridor["speed"][i] >= st["stage2_from_m_s"] - 1e-9
+        vl, vt = (LONG_V2, LAT_V2) if stage2 else (LONG_V1, LAT_V1)
+        Al, Bl = A[np.ix_(LONG_Z, LONG_Z)], B[np.ix_(LONG_Z, vl)]
+        At, Bt = A[np.ix_(LAT_Z, LAT_Z)], B[np.ix_(LAT_Z, vt)]
+        K, _, E = lqr(Al, Bl, Ql, _rweights([V_NAMES[j] for j in vl], st))
+        rows = [LONG_V2.index(j) for j in vl]
+        Kl[i, rows] = K
+        El[i] = E
+        K, _, E = lqr(At, Bt, Qt, _rweights([V_NAMES[j] for j in vt], st))
+        rows = [LAT_V2.index(j) for j in vt]
+        Kt[i, rows] = K
+        Et[i] = E
+    return {"K_long": Kl, "K_lat": Kt, "poles_long": El, "poles_lat": Et}
+
+
+def build_tables(vehicle, settings: dict = SETTINGS) -> tuple[dict, dict]:
+    """``(corridor, gains)``, cached on disk by a hash of ``vehicle.params`` (wind zeroed) and the settings."""
+    def build():
+        t0 = time.perf_counter()
+        cor = trim_corridor(vehicle, settings)
+        t1 = time.perf_counter()
+        g = gain_tables(vehicle, cor, settings)
+        t2 = time.perf_counter()
+        out = {"c_" + k: v for k, v in cor.items()}
+        out.update({"g_" + k: v for k, v in g.items()})
+        out["build_times_s"] = np.array([t1 - t0, t2 - t1])
+        return out
+    # trims are air-relative: built (and keyed) with the environment's wind set to zero, so a scenario's wind
+    # neither corrupts the corridor nor forces a rebuild; the controller subtracts the wind itself
+    env = vehicle.params[0]
+    wind = env[S.ENV_WIND:S.ENV_WIND + 3].copy()
+    env[S.ENV_WIND:S.ENV_WIND + 3] = 0.0
+    try:
+        arr, was = cache.cached(vehicle.params, settings, KIND, build)
+    finally:
+        env[S.ENV_WIND:S.ENV_WIND + 3] = wind
+    cor = {k[2:]: v for k, v in arr.items() if k.startswith("c_")}
+    g = {k[2:]: v for k, v in arr.items() if k.startswith("g_")}
+    g["build_times_s"] = arr["build_times_s"]
+    g["was_cached"] = was
+    return cor, g
+
+
+# --------------------------------------------------------------------------------------------------------------
+# the controller
+
+#: paper Table 1 thresholds: eps1..eps5 must be below, eps6 above
+EPS_TH = (8.0, 0.1, 0.1, 6.0, 1.0, 0.5)
+#: paper Table 2 (time s, horizontal distance m, energy mAh) and Fig. 7 cruise power
+PAPER_TABLE2 = {"0_30": (125.0, 1530.0, 1635.0), "30_0": (125.0, 1469.0, 1644.0)}
+PAPER_CRUISE_POWER_W = 263.7
+SETTLE_SPEED_M_S = 1.0          # end of the transition: target index reached and eps1 below this
+CANARD_AUTH_RAD = math.radians(10.0)
+
+
+class _FastSchedule:
+    """``Schedule.value`` on plain floats (no numpy in the control loop)."""
+
+    def __init__(self, sch: Schedule, scale: float = 1.0):
+        self.t = [float(a) for a in sch.t]
+        self.v = [float(a) * scale for a in sch.v]
+
+    def value(self, t):
+        ts, vs = self.t, self.v
+        if t <= ts[0]:
+            return vs[0]
+        if t >= ts[-1]:
+            return vs[-1]
+        k = bisect.bisect_right(ts, t)
+        f = (t - ts[k - 1]) / (ts[k] - ts[k - 1])
+        return vs[k - 1] + f * (vs[k] - vs[k - 1])
+
+
+def _wrap(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class TiltwingController:
+    """Gain-scheduled LQR with the paper's reference scheduler (Fig. 9); an ``ActuatorSource``.
+
+    Setpoints (time schedules): ``speed`` m/s (picks the target trim index), ``altitude`` m above the NED
+    origin, ``heading`` in rad from north (``sitl.control.builtin`` converts the scenario's degrees).  The
+    trims are flown along the heading; a heading change is a flat turn (no coordinated-turn reference).
+    """
+
+    def __init__(self, vehicle, speed: Schedule, altitude: Schedule, heading: Schedule,
+                 physics_rate_hz: int, control_rate_hz: int = 250):
+        if physics_rate_hz % control_rate_hz:
+            raise ValueError("physics_rate_hz must be a multiple of control_rate_hz")
+        self.vehicle = vehicle
+        self.log_columns: list[str] = ["eps1", "eps2", "eps3", "eps4", "eps5", "eps6", "U_index", "U_ref_m_s"]
+        self.speed, self.altitude, self.heading = speed, altitude, heading
+        self.period_steps = physics_rate_hz // control_rate_hz
+        self.dt = 1.0 / control_rate_hz
+        self.corridor, self.gains = build_tables(vehicle)
+        c, g = self.corridor, self.gains
+        self.speeds = c["speed"]
+        self.n = len(self.speeds)
+        self.speed_list = [float(a) for a in self.speeds]
+        self._sched = [_FastSchedule(speed), _FastSchedule(altitude), _FastSchedule(heading)]
+        self.theta0 = c["theta"].astype(float)
+        self.u0 = c["u"].astype(float)
+        self.theta0_l = [float(a) for a in self.theta0]
+        self.u0_l = self.u0.tolist()
+        a0 = S.I_ACT0
+        self.act0 = c["x"][:, a0:].astype(float)
+        self.act0_l = self.act0.tolist()
+        self.K_long = np.ascontiguousarray(g["K_long"])
+        self.K_lat = np.ascontiguousarray(g["K_lat"])
+        self.lo = np.array([a.cmd_min for a in vehicle.actuators])
+        self.hi = np.array([a.cmd_max for a in vehicle.actuators])
+        self.kc = vehicle.actuators[1].scale
+        self.canard_auth = CANARD_AUTH_RAD / self.kc
+        self.lo_l, self.hi_l = self.lo.tolist(), self.hi.tolist()
+        self.zl = [0.0] * 11
+        self.zt = [0.0] * 9
+        self.u = [0.0] * 11
+        self.eps = [0.0] * 6
+        self.i = 0
+        self.wind = [0.0, 0.0, 0.0]
+        self.t_switch = 0.0
+        self.vb_prev = None
+        self.acc_f = 0.0
+        self._reset_stats()
+
+    # --- helpers ---
+    def _index_of(self, U):
+        sp = self.speed_list
+        k = bisect.bisect_left(sp, U)
+        if k <= 0:
+            return 0
+        if k >= self.n:
+            return self.n - 1
+        return k if sp[k] - U < U - sp[k - 1] else k - 1
+
+    def _reset_stats(self):
+        self.t_first = None
+        self.t_end = None
+        self.start_x = None
+        self.end_x = None
+        self.max_alt_err = 0.0
+        self.max_beta = 0.0
+        self.i_start = None
+        self.n_switch = 0
+
+    def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
+        self.wind = [float(w) for w in self.vehicle.params[0][S.ENV_WIND:S.ENV_WIND + 3]]
+        self.i = self._index_of(math.hypot(x[3] - self.wind[0], x[4] - self.wind[1]))
+        self.i_start = self.i
+        self.t_switch = t_us * 1e-6
+        self.vb_prev = None
+        self.acc_f = 0.0
+        self._reset_stats()
+        self.i_start = self.i
+        return self.update(t_us, x)
+
+    def update(self, t_us: int, x: np.ndarray) -> np.ndarray:
+        t = t_us * 1e-6
+        i = self.i
+        x = x.tolist()
+        qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+        # body velocity v_B = R^T v_N
+        r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+        r01 = 2.0 * (qx * qy - qw * qz)
+        r02 = 2.0 * (qx * qz + qw * qy)
+        r10 = 2.0 * (qx * qy + qw * qz)
+        r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+        r12 = 2.0 * (qy * qz - qw * qx)
+        r20 = 2.0 * (qx * qz - qw * qy)
+        r21 = 2.0 * (qy * qz + qw * qx)
+        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        vn, ve, vd = x[3] - self.wind[0], x[4] - self.wind[1], x[5] - self.wind[2]
+        ub = r00 * vn + r10 * ve + r20 * vd
+        vb = r01 * vn + r11 * ve + r21 * vd
+        wb = r02 * vn + r12 * ve + r22 * vd
+        phi = math.atan2(r21, r22)
+        s = -r20
+        th = math.asin(s if -1.0 < s < 1.0 else math.copysign(1.0, s))
+        psi = math.atan2(r10, r00)
+        p, q, r = x[10], x[11], x[12]
+        h = -x[2]
+        hsp = self._sched[1].value(t)
+        psp = self._sched[2].value(t)
+        U0 = self.speed_list[i]
+        th0 = self.theta0_l[i]
+        du = ub - U0 * math.cos(th0)
+        dv = vb
+        dw = wb - U0 * math.sin(th0)
+        dth = th - th0
+        dpsi = _wrap(psi - psp)
+        dh = h - hsp
+        a = self.act0_l[i]
+        a0 = S.I_ACT0
+        x7, x8, x9, x10 = x[a0 + 7], x[a0 + 8], x[a0 + 9], x[a0 + 10]
+        zl = [du, dw, q, dth, dh, x[a0] - a[0], x[a0 + 1] - a[1], x[a0 + 2] - a[2], x[a0 + 3] - a[3],
+              0.5 * (x7 + x8) - a[7], 0.5 * (x9 + x10) - a[9]]
+        zt = [dv, p, r, phi, dpsi, x[a0 + 4], 0.5 * (x[a0 + 5] - x[a0 + 6]), 0.5 * (x7 - x8), 0.5 * (x9 - x10)]
+        self.zl, self.zt = zl, zt
+        vl = (self.K_long[i] @ zl).tolist()           # Uc, Uf, Ue, Uw_s, Uf_s
+        vt = (self.K_lat[i] @ zt).tolist()            # Ur, Ua_d, Uw_d, Uf_d
+        u0 = self.u0_l[i]
+        cref = u0[1]
+        c = cref - vl[0]
+        da = self.canard_auth
+        c = cref - da if c < cref - da else (min(c, cref + da))
+        ul = [u0[0], c, u0[2] - vl[1], u0[3] - vl[2], u0[4] - vt[0], u0[5] - vt[1], u0[6] + vt[1],
+              u0[7] - vl[3] - vt[2], u0[8] - vl[3] + vt[2], u0[9] - vl[4] - vt[3], u0[10] - vl[4] + vt[3]]
+        lo, hi = self.lo_l, self.hi_l
+        for k in range(11):
+            uk = ul[k]
+            if uk < lo[k]:
+                ul[k] = lo[k]
+            elif uk > hi[k]:
+                ul[k] = hi[k]
+        u = np.array(ul)
+        # --- reference scheduler (Fig. 9) ---
+        if self.vb_prev is not None:
+            ax = (ub - self.vb_prev[0]) / self.dt
+            ay = (vb - self.vb_prev[1]) / self.dt
+            az = (wb - self.vb_prev[2]) / self.dt
+            acc = math.sqrt(ax * ax + ay * ay + az * az)
+            self.acc_f += (acc - self.acc_f) * (self.dt / (self.dt + 0.02))
+        self.vb_prev = (ub, vb, wb)
+        e1 = math.sqrt(du * du + dv * dv + dw * dw)
+        e2 = math.sqrt(p * p + q * q + r * r)
+        e3 = math.sqrt(phi * phi + dth * dth + dpsi * dpsi)
+        e4 = abs(dh)
+        e5 = self.acc_f
+        e6 = t - self.t_switch
+        ep = self.eps
+        ep[0], ep[1], ep[2], ep[3], ep[4], ep[5] = e1, e2, e3, e4, e5, e6
+        it = self._index_of(self._sched[0].value(t))
+        if it != i and e1 < 8.0 and e2 < 0.1 and e3 < 0.1 and e4 < 6.0 and e5 < 1.0 and e6 > 0.5:
+            if self.t_first is None:
+                self.t_first = t
+                self.start_x = (x[0], x[1], x[13])
+                self.t_end = None
+            self.i = i + (1 if it > i else -1)
+            self.t_switch = t
+            self.n_switch += 1
+        elif self.t_first is not None and self.t_end is None and it == i and e1 < SETTLE_SPEED_M_S \
+                and e2 < 0.1 and e3 < 0.1:
+            self.t_end = t
+            self.end_x = (x[0], x[1], x[13])
+        # --- statistics ---
+        self.max_alt_err = max(self.max_alt_err, e4)
+        vt2 = ub * ub + vb * vb + wb * wb
+        if vt2 > 9.0:
+            beta = abs(math.asin(vb / math.sqrt(vt2)))
+            self.max_beta = max(self.max_beta, beta)
+        return u
+
+    def log_values(self) -> list[float]:
+        return self.eps + [float(self.i), float(self.speeds[self.i])]
+
+    def close(self) -> None:
+        pass
+
+    def stats(self) -> dict:
+        out = {"U_index": self.i, "U_ref_m_s": float(self.speeds[self.i]), "index_switches": self.n_switch,
+               "max_altitude_error_m": self.max_alt_err, "max_sideslip_deg": math.degrees(self.max_beta),
+               "transition_complete": self.t_end is not None,
+               "transition_time_s": None, "horizontal_distance_m": None, "energy_mAh": None}
+        if self.t_end is not None:
+            (n0, e0, q0), (n1, e1, q1) = self.start_x, self.end_x
+            out["transition_time_s"] = self.t_end - self.t_first
+            out["horizontal_distance_m"] = math.hypot(n1 - n0, e1 - e0)
+            out["energy_mAh"] = q1 - q0
+        up = self.i_start is not None and self.speeds[self.i] >= self.speeds[self.i_start]
+        ref = PAPER_TABLE2["0_30" if up else "30_0"]
+        out["paper_transition_time_s"], out["paper_horizontal_distance_m"], out["paper_energy_mAh"] = ref
+        out["paper_max_altitude_error_m"] = 1.0
+        out["cruise_power_W"] = float(self.corridor["power"][-1])
+        out["paper_cruise_power_W"] = PAPER_CRUISE_POWER_W
+        return out
