@@ -2,11 +2,14 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
 
 from vehicle_models.errors import ConfigError
+
+from .transport import TransportError
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -16,21 +19,28 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--out", help="output directory (default: out/<scenario name>)")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    b = sub.add_parser("bridge", help="fly a vehicle from PX4 SITL (simulator_mavlink, lockstep)")
+    b.add_argument("--vehicle", default="tailsitter", help="tailsitter, tiltwing or a vehicle TOML file")
+    b.add_argument("--instance", type=int, default=0, help="PX4 instance (px4 -i N): TCP port 4560 + N")
+    b.add_argument("--port", type=int, help="TCP port to listen on instead of 4560 + N (0: any free port)")
+    b.add_argument("--udp", metavar="HOST:PORT", help="UDP to PX4's 'simulator_mavlink start -u PORT' instead of TCP")
+    pace = b.add_mutually_exclusive_group()
+    pace.add_argument("--speed-factor", type=float, help="simulated s per wall s (default $PX4_SIM_SPEED_FACTOR or 1)")
+    pace.add_argument("--max-speed", action="store_true", help="no wall-clock pacing: as fast as PX4 answers")
+    b.add_argument("--reply-timeout", type=float, help="wall s to wait for each HIL_ACTUATOR_CONTROLS (default 1)")
+    b.add_argument("--max-timeouts", type=int, help="consecutive reply timeouts before the run fails (default 5)")
+    b.add_argument("--duration", type=float, default=86400.0, help="simulated seconds (default 86400; Ctrl-C stops)")
+    b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    b.add_argument("--out", help="output directory (default: out/bridge-<vehicle>)")
+    b.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from .runner import run_scenario
-    from .scenario import load_scenario
-
-    sc = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else Path("out") / Path(args.scenario).stem
-    interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
-    res = run_scenario(sc, out, progress=interactive)
+def _report(res, out: Path, quiet: bool) -> int:
     s = res.summary
     if res.exit_code != 0:
         print(f"vtol-sitl: run failed: {res.message}", file=sys.stderr)
-    if not args.quiet:
+    if not quiet:
         f = s["final"]
         print(f"{s['vehicle']}: {s['simulated_s']:.3f} s simulated in {s['wall_time_s']:.2f} s "
               f"({s['real_time_factor'] or 0:.0f}x real time), {s['steps']} steps")
@@ -42,13 +52,97 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return res.exit_code
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .runner import run_scenario
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("out") / Path(args.scenario).stem
+    interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
+    res = run_scenario(sc, out, progress=interactive)
+    return _report(res, out, args.quiet)
+
+
+def bridge_scenario(args: argparse.Namespace) -> dict:
+    """The scenario table ``vtol-sitl bridge`` runs: the vehicle at rest on the ground at home."""
+    import tomllib
+
+    from vehicle_models import BUILTIN
+
+    from .transport import parse_host_port
+
+    vehicle = args.vehicle
+    kind = vehicle
+    if vehicle not in BUILTIN:
+        try:
+            kind = tomllib.loads(Path(vehicle).read_text()).get("name")
+        except (OSError, tomllib.TOMLDecodeError):
+            kind = None      # load_vehicle reports what is wrong with the file
+        vehicle = str(Path(vehicle).resolve())
+    ctrl: dict = {"kind": "external", "instance": args.instance}
+    if args.udp and args.port is not None:
+        raise ConfigError("vtol-sitl bridge", "--port", "either --port (TCP) or --udp HOST:PORT, not both")
+    if args.udp:
+        try:
+            host, port = parse_host_port(args.udp)
+        except ValueError as e:
+            raise ConfigError("vtol-sitl bridge", "--udp", str(e)) from None
+        ctrl.update(transport="udp", host=host, port=port)
+    elif args.port is not None:
+        ctrl["port"] = args.port
+    if args.speed_factor is not None:
+        ctrl["speed_factor"] = args.speed_factor
+    if args.max_speed:
+        ctrl["max_speed"] = True
+    if args.reply_timeout is not None:
+        ctrl["reply_timeout_s"] = args.reply_timeout
+    if args.max_timeouts is not None:
+        ctrl["max_timeouts"] = args.max_timeouts
+    return {
+        "vehicle": vehicle, "duration_s": args.duration, "seed": args.seed,
+        # a tailsitter stands on its tail (pitch 90 deg); other vehicles stand level
+        "initial": {"on_ground": True, "position_ned_m": [0.0, 0.0, 0.0],
+                    "euler_deg": [0.0, 90.0 if kind == "tailsitter" else 0.0, 0.0]},
+        "controller": ctrl,
+    }
+
+
+def _cmd_bridge(args: argparse.Namespace) -> int:
+    from .runner import run_scenario
+    from .scenario import parse_scenario
+
+    if args.instance < 0:
+        raise ConfigError("vtol-sitl bridge", "--instance", f"an integer >= 0, got {args.instance}")
+    for name, v in (("--duration", args.duration), ("--speed-factor", args.speed_factor),
+                    ("--reply-timeout", args.reply_timeout)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ConfigError("vtol-sitl bridge", name, f"a number > 0, got {v}")
+    sc = parse_scenario(bridge_scenario(args), Path("vtol-sitl bridge"))
+    name = Path(args.vehicle).stem
+    out = Path(args.out) if args.out else Path("out") / f"bridge-{name}"
+    if not args.quiet:
+        cfg = sc.external
+        where = (f"sending to UDP {cfg.host}:{cfg.port}" if cfg.transport == "udp"
+                 else f"listening on TCP {cfg.host}:{cfg.port}" if cfg.port
+                 else f"listening on a free TCP port of {cfg.host} (summary.json: source.address)")
+        pace = "max speed" if cfg.max_speed else f"speed factor {cfg.speed_factor:g}"
+        print(f"vtol-sitl bridge: {name}, {where}, {pace}; Ctrl-C stops", file=sys.stderr)
+    res = run_scenario(sc, out, progress=False)
+    return _report(res, out, args.quiet)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.cmd == "run":
             return _cmd_run(args)
+        if args.cmd == "bridge":
+            return _cmd_bridge(args)
     except ConfigError as e:
         print(f"vtol-sitl: error: {e}", file=sys.stderr)
+        return 2
+    except TransportError as e:
+        print(f"vtol-sitl: error: {e.strerror}", file=sys.stderr)
         return 2
     except OSError as e:
         print(f"vtol-sitl: error: {e.filename or ''}: {e.strerror}", file=sys.stderr)

@@ -50,7 +50,9 @@ def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
     if sc.trim == "hover" and free:
         from vehicle_models.trim import hover_trim
         u, _, res = hover_trim(vehicle, q, free, altitude_m=-sc.position_ned_m[2], fixed=sc.commands)
-        if res > 1e-6:
+        # 1e-3 m/s^2: 5 cm drift over 10 s; exact zero is not always reachable (the paper's tilt
+        # constant 1.5708 is not pi/2, which leaves a 4e-5 m/s^2 horizontal residue in hover)
+        if res > 1e-3:
             raise ConfigError(sc.path, "controller.trim", f"an attitude the vehicle can hover at with "
                               f"{', '.join(free)} (trim residual {res:.3g} m/s^2)")
     else:
@@ -61,6 +63,9 @@ def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
         act[i] = vehicle.steady_actuator_states(vehicle.command_vector({name: cmd}))[i]
     x = vehicle.initial_state(sc.position_ned_m, q, sc.velocity_ned_m_s, sc.rates_frd_rad_s,
                               act, on_ground=sc.on_ground)
+    if sc.controller_kind == "external":
+        from .px4_source import Px4LockstepSource
+        return vehicle, x, Px4LockstepSource(vehicle, sc, np.random.default_rng(sc.seed))
     return vehicle, x, OpenLoop(u)
 
 
@@ -85,12 +90,14 @@ class CsvLog:
 
 
 def log_row(vehicle: Vehicle, t_s: float, x: np.ndarray, u: np.ndarray) -> list[float]:
-    out = vehicle.outputs(t_s, x, u)
+    # plain floats: formatting numpy scalars costs twice as much (same text)
+    out = vehicle.outputs(t_s, x, u).tolist()
     roll, pitch, yaw = quat_to_euler(x[S.QUAT])
-    return ([t_s, *x[0:10], math.degrees(roll), math.degrees(pitch), math.degrees(yaw), *x[10:13],
+    xs = x.tolist()
+    return ([t_s, *xs[0:10], math.degrees(roll), math.degrees(pitch), math.degrees(yaw), *xs[10:13],
              out[S.OUT_AIRSPEED], math.degrees(out[S.OUT_ALPHA]), math.degrees(out[S.OUT_BETA]),
-             *out[S.OUT_CG_N:S.OUT_CG_N + 3], x[S.I_CHARGE], out[S.OUT_POWER]]
-            + list(x[S.I_ACT0:]) + list(u))
+             *out[S.OUT_CG_N:S.OUT_CG_N + 3], xs[S.I_CHARGE], out[S.OUT_POWER]]
+            + xs[S.I_ACT0:] + u.tolist())
 
 
 def _first_bad_step(vehicle: Vehicle, x_good: np.ndarray, u: np.ndarray, dt: float, n: int,
@@ -150,8 +157,8 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
     t_wall0 = time.perf_counter()
     exit_code, message = 0, "completed"
     alt = [-x[2], -x[2]]
-    u = source.reset(0, x)
     try:
+        u = source.reset(0, x)
         log.write(log_row(vehicle, 0.0, x, u))
         while clock.step_index < n_total:
             n = min(chunk, n_total - clock.step_index)

@@ -6,6 +6,7 @@ resolved path, so a run can be shipped to another process or machine as it is.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +15,30 @@ from typing import Any
 from vehicle_models.errors import ConfigError
 
 US_PER_S = 1_000_000
+
+# PX4's default SITL home (Zurich), as its simulators use when PX4_HOME_LAT/LON are not set
+PX4_DEFAULT_HOME_LAT_DEG = 47.397742
+PX4_DEFAULT_HOME_LON_DEG = 8.545594
+TCP_BASE_PORT = 4560                # PX4 simulator_mavlink: 4560 + instance
+UDP_BASE_PORT = 14560               # PX4 simulator_mavlink start -u (default port) + instance
+SENSORS = ("imu", "mag", "baro", "airspeed", "gps")
+
+
+@dataclass(frozen=True)
+class ExternalConfig:
+    """``[controller] kind = "external"``: an autopilot over PX4's simulator MAVLink interface."""
+    transport: str = "tcp"                  # "tcp": listen, PX4 connects; "udp": send to PX4's port
+    host: str = "127.0.0.1"                 # TCP: address to listen on; UDP: PX4's address
+    port: int = TCP_BASE_PORT               # resolved: base + instance unless given
+    instance: int = 0                       # px4 -i N
+    exchange_rate_hz: int = 250             # HIL_SENSOR / HIL_ACTUATOR_CONTROLS lockstep rate
+    speed_factor: float = 1.0               # wall-clock pacing: simulated s per wall s
+    max_speed: bool = False                 # no pacing at all
+    reply_timeout_s: float = 1.0            # wall time to wait for one HIL_ACTUATOR_CONTROLS
+    max_timeouts: int = 5                   # consecutive reply timeouts before the run fails
+    connect_timeout_s: float = 60.0         # wall time to wait for PX4 to connect at the start
+    gps_delay_s: float = 0.12               # GPS measurement delay (Gazebo-classic: 120 ms)
+    noise: tuple[str, ...] = SENSORS        # sensors with noise on
 
 
 @dataclass(frozen=True)
@@ -28,6 +53,8 @@ class Scenario:
     air_density_kg_m3: float | None = None
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     home_alt_msl_m: float = 0.0
+    home_lat_deg: float = PX4_DEFAULT_HOME_LAT_DEG
+    home_lon_deg: float = PX4_DEFAULT_HOME_LON_DEG
     position_ned_m: tuple[float, float, float] = (0.0, 0.0, -100.0)
     euler_deg: tuple[float, float, float] | None = (0.0, 90.0, 0.0)
     quaternion_wxyz: tuple[float, float, float, float] | None = None
@@ -38,15 +65,18 @@ class Scenario:
     controller_kind: str = "open_loop"
     commands: dict[str, float] = field(default_factory=dict)
     trim: str | None = None                        # "hover": open-loop commands from a hover trim
+    external: ExternalConfig | None = None         # kind "external"
 
 
 _TOP = {"vehicle", "duration_s", "physics_rate_hz", "log_rate_hz", "seed", "environment",
         "initial", "controller"}
-_ENV = {"gravity_m_s2", "air_density_kg_m3", "wind_ned_m_s", "home_alt_msl_m"}
+_ENV = {"gravity_m_s2", "air_density_kg_m3", "wind_ned_m_s", "home_alt_msl_m", "home_lat_deg", "home_lon_deg"}
 _INIT = {"position_ned_m", "euler_deg", "quaternion_wxyz", "velocity_ned_m_s", "rates_frd_rad_s",
          "on_ground", "actuators"}
-_CTRL = {"kind", "commands", "trim"}
-CONTROLLER_KINDS = ("open_loop",)
+_CTRL_OPEN = {"kind", "commands", "trim"}
+_CTRL_EXTERNAL = {"kind", "transport", "host", "port", "instance", "exchange_rate_hz", "speed_factor",
+                  "max_speed", "reply_timeout_s", "max_timeouts", "connect_timeout_s", "gps_delay_s", "noise"}
+CONTROLLER_KINDS = ("open_loop", "external")
 
 
 class _Reader:
@@ -165,13 +195,23 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
     if quat is not None and not (0.5 < math.sqrt(sum(c * c for c in quat)) < 2.0):
         raise init.err("quaternion_wxyz", f"a unit quaternion [w, x, y, z], got norm {math.sqrt(sum(c * c for c in quat)):.3g}")
     ctrl = r.sub("controller")
-    ctrl.check_keys(_CTRL)
     kind = ctrl.string("kind", "open_loop")
     if kind not in CONTROLLER_KINDS:
         raise ctrl.err("kind", f"one of {', '.join(CONTROLLER_KINDS)}, got {kind!r}")
+    ctrl.check_keys(_CTRL_EXTERNAL if kind == "external" else _CTRL_OPEN)
     trim = ctrl.string("trim", None)
     if trim not in (None, "hover"):
         raise ctrl.err("trim", f"\"hover\" or absent, got {trim!r}")
+    external = _external(ctrl, phys) if kind == "external" else None
+    # PX4's simulators take home from PX4_HOME_LAT/LON/ALT; the scenario's own keys win
+    home = {}
+    for key, var, default, lo, hi in (("home_lat_deg", "PX4_HOME_LAT", PX4_DEFAULT_HOME_LAT_DEG, -90.0, 90.0),
+                                      ("home_lon_deg", "PX4_HOME_LON", PX4_DEFAULT_HOME_LON_DEG, -180.0, 180.0),
+                                      ("home_alt_msl_m", "PX4_HOME_ALT", 0.0, -500.0, 9000.0)):
+        from_env = _env_number(path, var) if external and key not in env.t else None
+        if from_env is not None and not lo <= from_env <= hi:
+            raise ConfigError(path, f"${var}", f"a number in [{lo:g}, {hi:g}], got {from_env:g}")
+        home[key] = env.number(key, default if from_env is None else from_env, lo, hi)
 
     return Scenario(
         path=str(path), vehicle=vehicle, duration_s=duration, physics_rate_hz=phys,
@@ -179,7 +219,8 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
         gravity_m_s2=env.number("gravity_m_s2", 9.80665, 0.0, 100.0),
         air_density_kg_m3=env.number("air_density_kg_m3", None, 0.0, 10.0),
         wind_ned_m_s=env.vector("wind_ned_m_s", (0.0, 0.0, 0.0), 3),
-        home_alt_msl_m=env.number("home_alt_msl_m", 0.0, -500.0, 9000.0),
+        home_alt_msl_m=home["home_alt_msl_m"], home_lat_deg=home["home_lat_deg"],
+        home_lon_deg=home["home_lon_deg"],
         position_ned_m=init.vector("position_ned_m", (0.0, 0.0, -100.0), 3),
         euler_deg=None if quat is not None else init.vector("euler_deg", (0.0, 90.0, 0.0), 3),
         quaternion_wxyz=quat,
@@ -187,7 +228,53 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
         rates_frd_rad_s=init.vector("rates_frd_rad_s", (0.0, 0.0, 0.0), 3),
         on_ground=init.boolean("on_ground", False),
         initial_actuators=init.number_table("actuators"),
-        controller_kind=kind, commands=ctrl.number_table("commands"), trim=trim,
+        controller_kind=kind, commands=ctrl.number_table("commands"), trim=trim, external=external,
+    )
+
+
+def _env_number(path: Path, name: str) -> float | None:
+    v = os.environ.get(name)
+    if v is None or not v.strip():
+        return None
+    try:
+        f = float(v)
+    except ValueError:
+        f = math.nan
+    if not math.isfinite(f):
+        raise ConfigError(path, f"${name}", f"a finite number, got {v!r}")
+    return f
+
+
+def _external(ctrl: _Reader, physics_rate_hz: int) -> ExternalConfig:
+    """The ``[controller]`` keys of kind "external" (see README, *PX4 bridge*)."""
+    transport = ctrl.string("transport", "tcp")
+    if transport not in ("tcp", "udp"):
+        raise ctrl.err("transport", f"\"tcp\" or \"udp\", got {transport!r}")
+    instance = ctrl.integer("instance", 0, 0)
+    base = TCP_BASE_PORT if transport == "tcp" else UDP_BASE_PORT
+    port = ctrl.integer("port", base + instance, 0)
+    if port > 65535 or (transport == "udp" and port == 0):
+        raise ctrl.err("port", f"a port in {'0' if transport == 'tcp' else '1'}..65535, got {port}")
+    rate = ctrl.integer("exchange_rate_hz", 250, 1)
+    if physics_rate_hz % rate:
+        raise ctrl.err("exchange_rate_hz", f"a divisor of physics_rate_hz ({physics_rate_hz}), got {rate}")
+    if "speed_factor" in ctrl.t and ctrl.boolean("max_speed", False):
+        raise ctrl.err("max_speed", "either speed_factor or max_speed = true, not both")
+    env_speed = _env_number(Path(ctrl.path), "PX4_SIM_SPEED_FACTOR")
+    if env_speed is not None and env_speed <= 0:
+        raise ConfigError(ctrl.path, "$PX4_SIM_SPEED_FACTOR", f"a number > 0, got {env_speed:g}")
+    noise_t = ctrl.sub("noise")
+    noise_t.check_keys(set(SENSORS))
+    return ExternalConfig(
+        transport=transport, host=ctrl.string("host", "127.0.0.1"), port=port, instance=instance,
+        exchange_rate_hz=rate,
+        speed_factor=ctrl.number("speed_factor", env_speed or 1.0, 0.0, 1e6, strict_lo=True),
+        max_speed=ctrl.boolean("max_speed", False),
+        reply_timeout_s=ctrl.number("reply_timeout_s", 1.0, 0.0, 3600.0, strict_lo=True),
+        max_timeouts=ctrl.integer("max_timeouts", 5, 1),
+        connect_timeout_s=ctrl.number("connect_timeout_s", 60.0, 0.0, 86400.0, strict_lo=True),
+        gps_delay_s=ctrl.number("gps_delay_s", 0.12, 0.0, 2.0),
+        noise=tuple(k for k in SENSORS if noise_t.boolean(k, True)),
     )
 
 

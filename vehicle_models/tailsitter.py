@@ -29,7 +29,7 @@ from .atmosphere import RHO0_KG_M3, isa
 from .frames import quat_derivative, rot_b2n, rot_n2b
 from .errors import ConfigError
 from .params import ParamReader
-from .vehicle import Vehicle
+from .vehicle import Vehicle, read_control_map
 
 DEFAULT_FILE = Path(__file__).with_name("tailsitter.toml")
 
@@ -290,7 +290,6 @@ class Tailsitter(Vehicle):
                 raise ConfigError(path, "segment[*].flap_chord_ratio_nd",
                                   "one flap chord ratio and aspect ratio for all strips of an elevon")
             p[P_TAU_EL + j] = taus.pop() if taus else 0.0
-        r.check_all_used()
         self.capacity_mAh = capacity
         act = (
             S.Actuator("motor_left", "rad/s", 0.0, 1.0, p[P_OMEGA_MAX], p[P_TAU_M]),
@@ -298,6 +297,8 @@ class Tailsitter(Vehicle):
             S.Actuator("elevon_left", "rad", -1.0, 1.0, p[P_DELTA_MAX], p[P_TAU_S]),
             S.Actuator("elevon_right", "rad", -1.0, 1.0, p[P_DELTA_MAX], p[P_TAU_S]),
         )
+        self.control_map = read_control_map(r, act)
+        r.check_all_used()
         params = (p, seg, propeller.load_apc_table(), pts)
         super().__init__(path, act, params, m, pts, k)
 

@@ -1,0 +1,574 @@
+"""The PX4 lockstep bridge against a peer that behaves like PX4's ``simulator_mavlink``.
+
+The peer (pymavlink, this process) is a TCP client or a bound UDP socket on loopback; the bridge
+runs ``run_scenario`` in a thread.  Every loop is bounded in count and wall time, every socket
+is closed, and each bridge thread is joined.
+"""
+from __future__ import annotations
+
+import json
+import math
+import select
+import socket
+import struct
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from sitl import mavlink_io as mav
+from sitl.cli import main
+from sitl.runner import run_scenario
+from sitl.scenario import (
+    PX4_DEFAULT_HOME_LAT_DEG,
+    PX4_DEFAULT_HOME_LON_DEG,
+    parse_scenario,
+)
+from sitl.sensors import wmm_field_ned_T
+
+ALL_SENSORS = ("imu", "mag", "baro", "airspeed", "gps")
+DEADLINE_S = 20.0          # no single test waits longer than this for anything
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Peer:
+    """A PX4 stand-in: pymavlink codec over a TCP client socket or a bound UDP socket."""
+
+    def __init__(self, sock: socket.socket, udp: bool):
+        self.sock, self.udp = sock, udp
+        self.remote = None
+        self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.mav.robust_parsing = True
+        self.closed = False
+
+    @classmethod
+    def tcp(cls, port: int, timeout_s: float = DEADLINE_S) -> Peer:
+        deadline = time.monotonic() + timeout_s
+        while True:          # PX4 retries connect() until the simulator listens
+            try:
+                s = socket.create_connection(("127.0.0.1", port), timeout=1.0)
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.02)
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return cls(s, udp=False)
+
+    @classmethod
+    def udp_bound(cls) -> Peer:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        return cls(s, udp=True)
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def send_raw(self, data: bytes) -> None:
+        if self.udp:
+            self.sock.sendto(data, self.remote)
+        else:
+            self.sock.sendall(data)
+
+    def send(self, msg) -> None:
+        self.send_raw(msg.pack(self.mav))
+
+    def hello(self) -> None:
+        """What PX4 sends on connect: a HEARTBEAT and SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION)."""
+        self.send(self.mav.heartbeat_encode(2, 12, 0, 0, 0))
+        self.send(self.mav.command_long_encode(0, 0, 511, 0, 115, 4000, 0, 0, 0, 0, 0))
+
+    def controls(self, time_usec: int, controls, armed: bool = True) -> None:
+        self.send(self.mav.hil_actuator_controls_encode(time_usec, list(controls), 1 | (128 if armed else 0), 1))
+
+    def recv(self, timeout_s: float) -> list | None:
+        """Messages from one read (None: the bridge closed the link)."""
+        self.sock.settimeout(timeout_s)
+        try:
+            if self.udp:
+                data, addr = self.sock.recvfrom(65536)
+                first = self.remote is None
+                self.remote = addr
+                if first:
+                    return []  # PX4 discards the first datagram: it only learns the address
+            else:
+                data = self.sock.recv(65536)
+        except (TimeoutError, ConnectionResetError):
+            return []
+        if not data:
+            self.closed = True
+            return None
+        return self.mav.parse_buffer(data) or []
+
+    def messages(self, timeout_s: float = DEADLINE_S, alive=lambda: True):
+        """Yield messages until the link closes, ``alive()`` turns False or ``timeout_s`` passes."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and alive():
+            msgs = self.recv(min(0.2, max(deadline - time.monotonic(), 0.01)))
+            if msgs is None:
+                return
+            yield from msgs
+
+    def pending(self, wait_s: float) -> bool:
+        return bool(select.select([self.sock], [], [], wait_s)[0])
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class Bridge:
+    """``run_scenario`` of an external-controller scenario in a background thread."""
+
+    def __init__(self, tmp_path: Path, out: str = "out", **ctrl):
+        self.port = ctrl.pop("port", None) or (free_tcp_port() if ctrl.get("transport", "tcp") == "tcp" else None)
+        initial = ctrl.pop("initial", {"on_ground": True, "position_ned_m": [0.0, 0.0, 0.0]})
+        duration = ctrl.pop("duration_s", 1.0)
+        seed = ctrl.pop("seed", 0)
+        noise = ctrl.pop("noise", ALL_SENSORS)
+        env = ctrl.pop("environment", {})
+        controller = {"kind": "external", "port": self.port, "reply_timeout_s": 0.5, "max_timeouts": 3,
+                      "connect_timeout_s": 10.0, "noise": {k: k in noise for k in ALL_SENSORS}}
+        controller.update(ctrl)
+        raw = {"vehicle": "tailsitter", "duration_s": duration, "seed": seed, "initial": initial,
+               "controller": controller, "environment": env}
+        self.sc = parse_scenario(raw, tmp_path / "bridge.toml")
+        self.out = tmp_path / out
+        self.result = None
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.result = run_scenario(self.sc, self.out)
+        except BaseException as e:  # noqa: BLE001 - reported by join()
+            self.error = e
+
+    def join(self, timeout_s: float = DEADLINE_S):
+        self.thread.join(timeout_s)
+        assert not self.thread.is_alive(), "bridge did not stop"
+        if self.error is not None:
+            raise self.error
+        return self.result
+
+    def log(self) -> list[dict]:
+        lines = (self.out / "log.csv").read_text().splitlines()
+        cols = lines[0].split(",")
+        return [dict(zip(cols, map(float, ln.split(",")))) for ln in lines[1:]]
+
+
+def reply_all(peer: Peer, n_max: int = 100_000, controls=(0.0,) * 16, armed: bool = False,
+              alive=lambda: True) -> int:
+    """Answer every HIL_SENSOR until the bridge closes (or ``alive()`` is False); returns how many."""
+    n = 0
+    for m in peer.messages(alive=alive):
+        if m.get_type() == "HIL_SENSOR":
+            peer.controls(m.time_usec, controls, armed)
+            n += 1
+            if n >= n_max:
+                break
+    return n
+
+
+# --- codec -------------------------------------------------------------------------------------
+def test_frames_decode_in_pymavlink_and_back():
+    enc = mav.Encoder()
+    m = mavlink2.MAVLink(None)
+    m.robust_parsing = True
+    data = (enc.hil_sensor(4000, (9.8, 0.1, -0.2), (0.01, 0.02, 0.03), (2e-5, 0.0, 4e-5), 101325.0, 12.0, 288.15, 0x1FFF)
+            + enc.hil_gps(1_767_225_600_000_000, 47.5, 8.5, 488.0, 1.0, 1.5, (1.0, -2.0, 0.5), 12)
+            + enc.hil_state_quaternion(4000, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 47.5, 8.5, 488.0, (0.0, 0.0, 0.0),
+                                       0.0, 0.0, (0.0, 0.0, -9.80665))
+            + enc.heartbeat() + enc.command_ack(511, 0, 1, 1))
+    msgs = m.parse_buffer(data)
+    assert [x.get_type() for x in msgs] == ["HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION", "HEARTBEAT", "COMMAND_ACK"]
+    s, g, q = msgs[0], msgs[1], msgs[2]
+    assert s.xacc == pytest.approx(9.8) and s.xmag == pytest.approx(0.2) and s.zmag == pytest.approx(0.4)
+    assert s.abs_pressure == pytest.approx(1013.25) and s.diff_pressure == pytest.approx(0.12)
+    assert s.temperature == pytest.approx(15.0, abs=1e-4) and s.fields_updated == 0x1FFF and s.id == 0
+    assert (g.lat, g.lon, g.alt, g.eph, g.epv, g.vn, g.ve, g.vd) == (475000000, 85000000, 488000, 100, 150, 100, -200, 50)
+    assert g.vel == 224 and g.cog == round((math.degrees(math.atan2(-2, 1)) % 360) * 100) and g.fix_type == 3
+    assert q.zacc == -1000 and q.alt == 488000 and q.attitude_quaternion[0] == 1.0
+    assert mav.Parser().feed(data)[-1].msg_id == mav.MSG_COMMAND_ACK
+
+    p = mav.Parser()
+    out = m.hil_actuator_controls_encode(123, [0.5] + [0.0] * 15, 129, 1).pack(m)   # v2: zeros truncated
+    cmd = m.command_long_encode(1, 51, 511, 0, 115, 5000, 0, 0, 0, 0, 0).pack(m)
+    body = bytes((9, 0, 7, 1, 0)) + struct.pack("<IBBBBB", 0, 2, 12, 0, 0, 3)       # MAVLink 1 HEARTBEAT
+    v1 = b"\xfe" + body + mav.x25_crc(body, mav.CRC_EXTRA[0]).to_bytes(2, "little")
+    frames = p.feed(b"\x00junk" + out[:7]) + p.feed(out[7:] + cmd + v1)
+    assert [f.msg_id for f in frames] == [93, 76, 0] and p.garbage_bytes == 5 and frames[2].system_id == 7
+    t, controls, mode, flags = mav.decode_actuator_controls(frames[0].payload)
+    assert (t, controls[0], controls[1], mode, flags) == (123, 0.5, 0.0, 129, 1)
+    assert mav.decode_command_long(frames[1].payload)[:2] == (511, (115.0, 5000.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+
+# --- connection, freewheel, lockstep -----------------------------------------------------------
+def test_tcp_freewheel_then_lockstep_in_exact_steps(tmp_path):
+    br = Bridge(tmp_path, speed_factor=10.0, duration_s=1.0, noise=())
+    peer = Peer.tcp(br.port)
+    try:
+        peer.hello()
+        peer.send(peer.mav.command_long_encode(0, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0))  # arm: not for a simulator
+        times, acks, states, heartbeats = [], [], 0, 0
+        freewheel_seen = 0
+        held = False
+        for m in peer.messages():
+            t = m.get_type()
+            if t == "COMMAND_ACK":
+                acks.append((m.command, m.result))
+            elif t == "HIL_STATE_QUATERNION":
+                states += 1
+            elif t == "HEARTBEAT":
+                heartbeats += 1
+            elif t == "HIL_SENSOR":
+                times.append(m.time_usec)
+                assert m.id == 0
+                if freewheel_seen < 5:      # freewheel: sensors keep coming with no reply
+                    freewheel_seen += 1
+                    continue
+                if not held and len(times) > 20:
+                    # lockstep: while we hold the reply, the bridge must not send the next step
+                    held = True
+                    assert not peer.pending(0.15)
+                peer.controls(m.time_usec, [0.0] * 16, armed=False)
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 0, res.message
+    st = res.summary["source"]
+    assert st["freewheel_exchanges"] >= 5 and st["lockstep_start_exchange"] >= 6
+    assert st["reply_timeouts"] == 0 and st["lockstep_exchanges"] + st["freewheel_exchanges"] == 250
+    assert times[0] == 4000 and np.all(np.diff(times) == 4000) and len(times) == 250
+    assert (511, 0) in acks and (400, 3) in acks and heartbeats >= 1     # 3: MAV_RESULT_UNSUPPORTED
+    assert states >= 200            # HIL_STATE_QUATERNION at the 4 ms interval PX4 asked for
+
+
+def test_udp_simulator_sends_first_and_runs_lockstep(tmp_path):
+    peer = Peer.udp_bound()
+    try:
+        br = Bridge(tmp_path, transport="udp", port=peer.port, speed_factor=5.0, duration_s=0.5)
+        n = reply_all(peer, alive=br.thread.is_alive)
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 0, res.message
+    st = res.summary["source"]
+    assert st["transport"] == "udp" and st["lockstep_exchanges"] >= 100 and n >= 100
+
+
+# --- sensors at rest ---------------------------------------------------------------------------
+def test_sensors_at_rest_on_the_tail(tmp_path):
+    br = Bridge(tmp_path, speed_factor=20.0, duration_s=1.0, noise=(), gps_delay_s=0.12)
+    peer = Peer.tcp(br.port)
+    sensors, gps = [], []
+    try:
+        for m in peer.messages():
+            if m.get_type() == "HIL_SENSOR":
+                sensors.append(m)
+                peer.controls(m.time_usec, [0.0] * 16, armed=False)
+            elif m.get_type() == "HIL_GPS":
+                gps.append(m)
+    finally:
+        peer.close()
+    assert br.join().exit_code == 0
+    groups = {"mag": 0x1C0, "baro": 0x1A00, "diff": 0x400}
+    counts = {k: 0 for k in groups}
+    for s in sensors:
+        assert s.fields_updated & 0x3F == 0x3F
+        for k, mask in groups.items():
+            assert s.fields_updated & mask in (0, mask), f"partial {k} group"
+            counts[k] += s.fields_updated & mask == mask
+    assert counts == {"mag": 100, "baro": 50, "diff": 50}      # 100 Hz, 50 Hz, 50 Hz over 1 s
+    last = [s for s in sensors if s.fields_updated & 0x1FFF == 0x1FFF][-1]
+    acc = np.array([last.xacc, last.yacc, last.zacc])
+    assert acc == pytest.approx([9.80665, 0.0, 0.0], abs=0.02)          # nose up: +g along body x
+    assert np.abs([last.xgyro, last.ygyro, last.zgyro]).max() < 1e-3
+    assert last.abs_pressure == pytest.approx(1013.25, abs=0.05)         # CG 0.22 m above sea level
+    assert last.temperature == pytest.approx(15.0, abs=0.01)
+    assert abs(last.diff_pressure) < 1e-4
+    b_ned = np.array(wmm_field_ned_T(PX4_DEFAULT_HOME_LAT_DEG, PX4_DEFAULT_HOME_LON_DEG, 0.0, 2026.0)) * 1e4
+    mag = np.array([last.xmag, last.ymag, last.zmag])
+    down_B = -acc / np.linalg.norm(acc)
+    assert np.linalg.norm(mag) == pytest.approx(np.linalg.norm(b_ned), rel=1e-3)
+    incl = math.degrees(math.asin(mag @ down_B / np.linalg.norm(mag)))
+    assert incl == pytest.approx(math.degrees(math.atan2(b_ned[2], math.hypot(b_ned[0], b_ned[1]))), abs=0.1)
+    assert len(gps) == 9                    # 10 Hz, none before the 120 ms delay has passed
+    g = gps[-1]
+    assert abs(g.lat - round(PX4_DEFAULT_HOME_LAT_DEG * 1e7)) <= 1 and abs(g.lon - round(PX4_DEFAULT_HOME_LON_DEG * 1e7)) <= 1
+    assert abs(g.alt - 220) < 30 and g.fix_type == 3 and g.satellites_visible >= 10
+    assert g.eph <= 300 and g.epv <= 500 and (g.vn, g.ve, g.vd, g.vel) == (0, 0, 0, 0)
+    assert g.time_usec == 1_767_225_600_000_000 + sensors[-1].time_usec - 120_000   # UNIX µs, measured 120 ms ago
+
+
+def test_level_tiltwing_accelerometer_reads_minus_g():
+    from sitl.sensors import Imu
+    from vehicle_models import load_vehicle
+    from vehicle_models import state as S
+
+    v = load_vehicle("tiltwing")
+    x = v.initial_state((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), on_ground=True)
+    out = v.outputs(0.0, x, v.command_vector({}))
+    accel, gyro = Imu(0.004, None).sample(out[S.OUT_SF_B:S.OUT_SF_B + 3].tolist(), x[S.RATE].tolist())
+    assert accel == pytest.approx([0.0, 0.0, -9.80665], abs=0.02) and gyro == [0.0, 0.0, 0.0]
+
+
+# --- closed loop -------------------------------------------------------------------------------
+class HoverPeer:
+    """A PD hover controller for the tailsitter, through PX4's outputs (0, 1 motors; 4, 5 elevons).
+
+    Attitude and altitude from HIL_STATE_QUATERNION, rate damping from HIL_SENSOR's (noisy) gyro.
+    Body axes in hover: x up, z north.  Moments: +My from elevons trailing edge up (symmetric),
+    +Mx from left elevon down / right up, +Mz from more left-motor thrust.
+    """
+
+    U_HOVER = 0.48
+
+    def __init__(self, alt_ref_m: float):
+        self.alt_ref = alt_ref_m
+        self.state = None
+
+    def command(self, gyro) -> list[float]:
+        c = [0.0] * 16
+        if self.state is None:
+            c[0] = c[1] = self.U_HOVER
+            return c
+        s = self.state
+        w, x, y, z = s.attitude_quaternion
+        # error rotation from pitch-90 reference: q_ref^-1 (x) q, small angles -> body-frame vector
+        r = (math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0)
+        ew = r[0] * w + r[2] * y
+        ex = r[0] * x - r[2] * z
+        ey = r[0] * y - r[2] * w
+        ez = r[0] * z + r[2] * x
+        sgn = 1.0 if ew >= 0 else -1.0
+        e = [2 * sgn * ex, 2 * sgn * ey, 2 * sgn * ez]
+        alt = s.alt / 1000.0
+        thr = self.U_HOVER + 0.05 * (self.alt_ref - alt) + 0.06 * (s.vz / 100.0)
+        mx = -0.9 * e[0] - 0.2 * gyro[0]
+        my = -0.6 * e[1] - 0.1 * gyro[1]
+        mz = -0.12 * e[2] - 0.05 * gyro[2]
+        sym = -my
+        left_el, right_el = sym + mx, sym - mx
+        c[0] = thr - mz          # motor_right
+        c[1] = thr + mz          # motor_left
+        c[4] = -right_el         # PX4 servo 1: right elevon, trailing edge up positive
+        c[5] = left_el           # PX4 servo 2: left elevon, trailing edge down positive
+        return [min(max(v, -1.0), 1.0) for v in c]
+
+
+def fly_hover(tmp_path: Path, out: str, seed: int, duration_s: float = 3.0, **kw):
+    alt0 = 10.0
+    br = Bridge(tmp_path, out=out, seed=seed, duration_s=duration_s,
+                initial={"position_ned_m": [0.0, 0.0, -alt0], "euler_deg": [0.0, 90.0, 0.0],
+                         "actuators": {"motor_left": 0.48, "motor_right": 0.48}}, **kw)
+    peer = Peer.tcp(br.port)
+    ctl = HoverPeer(alt0)
+    try:
+        peer.hello()
+        for m in peer.messages():
+            t = m.get_type()
+            if t == "HIL_STATE_QUATERNION":
+                ctl.state = m
+            elif t == "HIL_SENSOR":
+                peer.controls(m.time_usec, ctl.command((m.xgyro, m.ygyro, m.zgyro)))
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 0, res.message
+    return br, res
+
+
+def test_closed_loop_hover_through_the_actuator_path(tmp_path):
+    br, res = fly_hover(tmp_path, "hover", seed=1, max_speed=True)
+    rows = br.log()
+    alt = np.array([-r["down_m"] for r in rows])
+    assert np.abs(alt - 10.0).max() < 1.0
+    assert all(abs(r["pitch_deg"] - 90.0) < 10.0 for r in rows)
+    late = rows[len(rows) // 2:]
+    assert all(0.3 < r["cmd_motor_left"] < 0.7 and 0.3 < r["cmd_motor_right"] < 0.7 for r in late)
+    assert res.summary["source"]["reply_timeouts"] == 0
+
+
+def test_same_seed_gives_byte_identical_log_with_noise(tmp_path):
+    # speed factor 0.5: freewheel waits one 8 ms exchange for the first reply, so lockstep starts
+    # at the same exchange in every run
+    logs = []
+    for name, seed in (("a", 7), ("b", 7), ("c", 8)):
+        br, res = fly_hover(tmp_path, name, seed=seed, duration_s=0.6, speed_factor=0.5)
+        assert res.summary["source"]["lockstep_start_exchange"] == 1
+        logs.append((br.out / "log.csv").read_bytes())
+    assert logs[0] == logs[1]
+    assert logs[0] != logs[2]           # the noise reaches the loop
+
+
+# --- robustness --------------------------------------------------------------------------------
+def test_garbage_bad_crc_unknown_and_nan_controls_are_ignored_and_counted(tmp_path):
+    br = Bridge(tmp_path, speed_factor=1.0, duration_s=0.4, noise=())
+    peer = Peer.tcp(br.port)
+    good = [0.3, 0.2, 0.0, 0.0, 0.5, -0.25] + [0.0] * 10
+    n = 0
+    try:
+        for m in peer.messages():
+            if m.get_type() != "HIL_SENSOR":
+                continue
+            n += 1
+            if n == 10:
+                peer.send_raw(b"\x00\x01garbage\xff")
+                bad = bytearray(peer.mav.hil_actuator_controls_encode(1, [0.9] * 16, 129, 1).pack(peer.mav))
+                bad[-1] ^= 0xFF
+                peer.send_raw(bytes(bad))
+                unknown = struct.pack("<BBBBBBBHB", 0xFD, 1, 0, 0, 0, 1, 1, 0xC350, 0) + b"\x07\x00\x00"
+                peer.send_raw(unknown)                                  # message id 50000
+                peer.send(peer.mav.system_time_encode(0, 0))            # valid, not for a simulator
+            if n in (30, 31):
+                peer.controls(m.time_usec, [math.nan] + good[1:])
+            elif n == 32:
+                peer.controls(m.time_usec, [math.inf] * 16)
+            else:
+                peer.controls(m.time_usec, good if n > 5 else [0.9] * 16, armed=n > 5)
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 0, res.message
+    st = res.summary["source"]
+    assert st["garbage_bytes"] >= 11 and st["bad_crc"] >= 1 and st["unknown_msgs"] == 1
+    assert st["unhandled_msgs"] == 1 and st["bad_controls"] == 3 and st["warnings"]["bad_controls"] == 3
+    assert st["reply_timeouts"] == 0
+    rows = br.log()
+    assert rows[1]["cmd_motor_left"] == 0.0 and rows[1]["cmd_motor_right"] == 0.0    # disarmed: all zero
+    # the first armed reply answers sensor 6, which freewheel sent lockstep_start_exchange - 1 early
+    armed_from_s = (6 + st["lockstep_start_exchange"]) * 0.004
+    assert armed_from_s < 0.1
+    for r in (r for r in rows if r["t_s"] >= armed_from_s):   # armed, mapped; NaN/inf: last kept
+        assert (r["cmd_motor_right"], r["cmd_motor_left"], r["cmd_elevon_right"], r["cmd_elevon_left"]) == \
+            pytest.approx((0.3, 0.2, -0.5, -0.25), abs=1e-6)
+
+
+def test_peer_disconnects_and_reconnects(tmp_path):
+    br = Bridge(tmp_path, max_speed=True, duration_s=1.0, noise=(), reply_timeout_s=1.0, max_timeouts=5)
+    peer = Peer.tcp(br.port)
+    try:
+        peer.hello()
+        assert reply_all(peer, n_max=50) == 50
+    finally:
+        peer.close()
+    peer = Peer.tcp(br.port)
+    try:
+        peer.hello()
+        seen = 0
+        for m in peer.messages():
+            if m.get_type() == "HIL_SENSOR":
+                seen += 1
+                if seen > 3:            # freewheel again until we answer
+                    peer.controls(m.time_usec, [0.0] * 16)
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 0, res.message
+    st = res.summary["source"]
+    assert st["connections"] == 2 and st["disconnects"] == 1 and st["lockstep_starts"] == 2
+    assert st["warnings"]["disconnect"] == 1 and st["exchanges"] == 250
+
+
+def test_late_reply_after_a_timeout_does_not_shift_lockstep(tmp_path):
+    # paced (speed factor 1) so that lockstep has begun long before exchange 20
+    br = Bridge(tmp_path, speed_factor=1.0, duration_s=0.4, noise=(), reply_timeout_s=0.2, max_timeouts=3)
+    peer = Peer.tcp(br.port)
+    n, late_t, held = 0, None, False
+    try:
+        for m in peer.messages():
+            if m.get_type() != "HIL_SENSOR":
+                continue
+            n += 1
+            if n == 20:                 # answer this one only after the bridge gave up on it
+                late_t = m.time_usec
+                continue
+            if late_t is not None:
+                peer.controls(late_t, [0.0] * 16)
+                late_t = None
+            if n == 25:                 # still in step: nothing comes while the reply is held
+                held = not peer.pending(0.1)
+            peer.controls(m.time_usec, [0.0] * 16)
+    finally:
+        peer.close()
+    res = br.join()
+    st = res.summary["source"]
+    assert res.exit_code == 0 and held
+    assert st["reply_timeouts"] == 1 and st["stale_replies"] == 1 and st["warnings"]["timeout"] == 1
+
+
+def test_silent_peer_fails_within_the_timeout(tmp_path, capsys):
+    port = free_tcp_port()
+    out = tmp_path / "silent"
+    code = {}
+    th = threading.Thread(target=lambda: code.setdefault("rc", main(
+        ["bridge", "--port", str(port), "--max-speed", "--duration", "10", "--reply-timeout", "0.2",
+         "--max-timeouts", "3", "--out", str(out), "--quiet"])), daemon=True)
+    th.start()
+    peer = Peer.tcp(port)
+    try:
+        assert reply_all(peer, n_max=20) == 20
+        t0 = time.monotonic()
+        for _ in peer.messages(timeout_s=5.0):      # stay connected, answer nothing
+            pass
+        waited = time.monotonic() - t0
+    finally:
+        peer.close()
+    th.join(DEADLINE_S)
+    assert not th.is_alive()
+    assert code["rc"] == 1 and waited < 0.2 * 3 + 1.0
+    err = capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["exit_code"] == 1 and s["source"]["reply_timeouts"] == 3 and (out / "log.csv").stat().st_size > 0
+    step = f"exchange {s['source']['exchanges']} (t = {s['simulated_s']:.3f} s"
+    assert "run failed" in err and "no HIL_ACTUATOR_CONTROLS" in err and step in err
+
+
+def test_home_and_speed_factor_from_px4_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("PX4_HOME_LAT", "-33.5")
+    monkeypatch.setenv("PX4_HOME_LON", "151.25")
+    monkeypatch.setenv("PX4_HOME_ALT", "488")
+    monkeypatch.setenv("PX4_SIM_SPEED_FACTOR", "3")
+    raw = {"controller": {"kind": "external"}}
+    sc = parse_scenario(raw, tmp_path / "s.toml")
+    assert (sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m) == (-33.5, 151.25, 488.0)
+    assert sc.external.speed_factor == 3.0 and sc.external.port == 4560
+    raw = {"environment": {"home_alt_msl_m": 10.0},
+           "controller": {"kind": "external", "speed_factor": 2.0, "instance": 2, "transport": "udp"}}
+    sc = parse_scenario(raw, tmp_path / "s.toml")
+    assert sc.home_alt_msl_m == 10.0 and sc.external.speed_factor == 2.0 and sc.external.port == 14562
+    assert parse_scenario({}, tmp_path / "s.toml").home_alt_msl_m == 0.0     # open loop: no PX4 variables
+
+
+# --- bad input ---------------------------------------------------------------------------------
+def test_bad_input_exits_2_with_one_message(tmp_path, capsys):
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen(1)
+    try:
+        assert main(["bridge", "--port", str(busy.getsockname()[1]), "--out", str(tmp_path / "o")]) == 2
+    finally:
+        busy.close()
+    assert "cannot listen on TCP" in capsys.readouterr().err
+    assert main(["bridge", "--udp", "localhost", "--out", str(tmp_path / "o")]) == 2
+    assert "HOST:PORT" in capsys.readouterr().err
+    assert main(["bridge", "--udp", "no.such.host.invalid:14560", "--out", str(tmp_path / "o")]) == 2
+    assert "cannot use UDP" in capsys.readouterr().err
+    sc = tmp_path / "s.toml"
+    sc.write_text('[controller]\nkind = "external"\ntransport = "serial"\n')
+    assert main(["run", str(sc)]) == 2
+    err = capsys.readouterr().err
+    assert "controller.transport" in err and "Traceback" not in err
+    sc.write_text('[controller]\nkind = "open_loop"\nport = 4560\n')
+    assert main(["run", str(sc)]) == 2
+    assert "controller.port" in capsys.readouterr().err
