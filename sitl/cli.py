@@ -33,7 +33,35 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     b.add_argument("--out", help="output directory (default: out/bridge-<vehicle>)")
     b.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    pl = sub.add_parser("plot", help="write PNG figures of a run directory (needs matplotlib)")
+    pl.add_argument("run_dir", help="a directory written by vtol-sitl run")
     return p
+
+
+def _transition_report(s: dict) -> None:
+    """The built-in controller's figures, beside the paper's Table 2 where it has them."""
+    if "transition_time_s" not in s:
+        return
+    comp = s.get("paper_comparison")
+    if comp:
+        print("  transition      ours        paper (Table 2)   difference")
+        for key, label, unit in (("transition_time_s", "time", "s"), ("horizontal_distance_m", "distance", "m"),
+                                 ("transition_energy_mAh", "energy", "mAh")):
+            c = comp[key]
+            if c["ours"] is None:
+                print(f"  {label:<10} {'not completed':>13}")
+                continue
+            print(f"  {label:<10} {c['ours']:10.1f} {unit:<4} {c['paper']:8.0f} {unit:<4}"
+                  f"      {100 * c['relative_difference']:+6.1f} %")
+    elif s.get("transition_time_s") is not None:
+        print(f"  transition time {s['transition_time_s']:.1f} s, horizontal distance "
+              f"{s['horizontal_distance_m']:.0f} m")
+    for key, label in (("max_altitude_error_m", "max altitude error, m"),
+                       ("altitude_lost_m", "altitude lost, m"), ("max_sideslip_deg", "max sideslip, deg")):
+        if s.get(key) is not None:
+            print(f"  {label}: {s[key]:.2f}")
+    for f in s.get("criteria_failed", []):
+        print(f"  criterion not met: {f}")
 
 
 def _report(res, out: Path, quiet: bool) -> int:
@@ -48,6 +76,7 @@ def _report(res, out: Path, quiet: bool) -> int:
             print(f"  final NED [{f['north_m']:.3f}, {f['east_m']:.3f}, {f['down_m']:.3f}] m, "
                   f"pitch {f['pitch_deg']:.1f} deg, airspeed {f['airspeed_m_s']:.2f} m/s, "
                   f"energy {f['energy_mAh']:.1f} mAh")
+        _transition_report(s)
         print(f"  {'ok' if s['ok'] else 'FAILED'}: log {out / 'log.csv'}, summary {out / 'summary.json'}")
     return res.exit_code
 
@@ -138,6 +167,11 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_run(args)
         if args.cmd == "bridge":
             return _cmd_bridge(args)
+        if args.cmd == "plot":
+            from .plot import plot_run
+            for path in plot_run(args.run_dir):
+                print(path)
+            return 0
     except ConfigError as e:
         print(f"vtol-sitl: error: {e}", file=sys.stderr)
         return 2

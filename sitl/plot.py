@@ -65,7 +65,7 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     d["altitude_m"] = -d["down_m"]
     d["horizontal_speed_m_s"] = np.hypot(d["vn_m_s"], d["ve_m_s"])
     out: list[Path] = []
-    states = [("speed, m/s", ["airspeed_m_s", "horizontal_speed_m_s", "ref_speed_m_s"]),
+    states = [("speed, m/s", ["airspeed_m_s", "horizontal_speed_m_s", "U_ref_m_s", "ref_speed_m_s"]),
               ("altitude, m", ["altitude_m", "ref_altitude_m"]),
               ("attitude, deg", ["roll_deg", "pitch_deg", "yaw_deg"]),
               ("rates, rad/s", ["p_rad_s", "q_rad_s", "r_rad_s"]),
@@ -77,14 +77,15 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     ctrl = [(c[4:], [c]) for c in acts]
     out.append(_figure(ctrl, t, d, "actuator states (physical units)", run_dir / "actuators.png"))
     out.append(_figure([("command", cmds)], t, d, "commands (normalised)", run_dir / "commands.png"))
-    eps = [(f"eps{i}", [f"eps{i}"]) for i in range(1, 7)] + [("U_index", ["u_index"])]
+    eps = [(f"eps{i}", [f"eps{i}"]) for i in range(1, 7)] + [("U_index", ["U_index"])]
     out.append(_figure(eps, t, d, "scheduler cost functions", run_dir / "scheduler.png"))
     corridor = run_dir / "corridor.csv"
     if corridor.is_file():
         c = read_csv(corridor)
         speed = c.get("speed_m_s")
         if speed is not None:
-            panels = [(k, [k]) for k in c if k != "speed_m_s"]
+            # leave out what the trim does not use (e.g. the tilt-wing's flap and elevator)
+            panels = [(k, [k]) for k in c if k != "speed_m_s" and np.any(c[k] != 0.0)]
             out.append(_figure(panels, speed, c, "trim corridor", run_dir / "corridor.png",
                                xlabel="reference speed, m/s"))
     return [p for p in out if p is not None]

@@ -66,6 +66,20 @@ def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
     if sc.controller_kind == "external":
         from .px4_source import Px4LockstepSource
         return vehicle, x, Px4LockstepSource(vehicle, sc, np.random.default_rng(sc.seed))
+    if sc.controller_kind == "builtin":
+        from .control.builtin import make_builtin, trim_initial_state
+        from .control.setpoints import Schedule
+        b = sc.builtin
+        try:
+            ctrl = make_builtin(vehicle, b.speed_m_s, b.altitude_m, b.heading_deg, sc.physics_rate_hz,
+                                b.control_rate_hz)
+        except ValueError as e:
+            raise ConfigError(sc.path, "controller.kind", f"a controller for this vehicle ({e})") from None
+        if b.from_trim:
+            x = trim_initial_state(vehicle, ctrl, Schedule(b.speed_m_s).value(0.0),
+                                   Schedule(b.altitude_m).value(0.0), Schedule(b.heading_deg).value(0.0))
+            x[0:2] = sc.position_ned_m[0:2]
+        return vehicle, x, ctrl
     return vehicle, x, OpenLoop(u)
 
 
@@ -137,6 +151,52 @@ class Progress:
             self.stream.flush()
 
 
+def _builtin_summary(sc: Scenario, summary: dict, x0_ne: tuple[float, float], final: dict) -> dict:
+    """The built-in controller's figures and the scenario's criteria: ``ok`` means the run
+    completed and every criterion in ``[criteria]`` holds."""
+    st = summary["source"]
+    out = {k: st.get(k) for k in ("transition_time_s", "max_altitude_error_m", "max_sideslip_deg",
+                                  "altitude_lost_m")}
+    out["horizontal_distance_m"] = st.get("horizontal_distance_m")
+    if out["horizontal_distance_m"] is None and final:
+        out["horizontal_distance_m"] = math.hypot(final["north_m"] - x0_ne[0], final["east_m"] - x0_ne[1])
+    out["transition_energy_mAh"] = st.get("energy_mAh")
+    c = sc.criteria
+    failed = []
+    limits = (("max_altitude_error_m", c.max_altitude_error_m), ("altitude_lost_m", c.max_altitude_lost_m),
+              ("max_sideslip_deg", c.max_sideslip_deg))
+    for key, lim in limits:
+        if lim is not None and (out[key] is None or out[key] > lim):
+            failed.append(f"{key} = {out[key]} > {lim}")
+    if c.require_transition and out["transition_time_s"] is None:
+        failed.append("transition not completed")
+    if c.paper_tolerance is not None:
+        comparison = {}
+        for ours, paper in (("transition_time_s", "paper_transition_time_s"),
+                            ("horizontal_distance_m", "paper_horizontal_distance_m"),
+                            ("transition_energy_mAh", "paper_energy_mAh")):
+            ref = st.get(paper)
+            val = out[ours]
+            rel = None if (ref is None or val is None) else (val - ref) / ref
+            comparison[ours] = {"ours": val, "paper": ref, "relative_difference": rel}
+            if rel is None or abs(rel) > c.paper_tolerance:
+                failed.append(f"{ours} {val} not within {c.paper_tolerance:.0%} of the paper's {ref}")
+        out["paper_comparison"] = comparison
+    out["criteria_failed"] = failed
+    out["ok"] = summary["ok"] and not failed
+    return out
+
+
+def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
+    """``corridor.csv`` for ``vtol-sitl plot``: the controller's trim corridor against speed."""
+    from .control.builtin import corridor_table
+    columns, rows = corridor_table(vehicle, source)
+    with open(out / "corridor.csv", "w", newline="\n") as f:
+        f.write(",".join(columns) + "\n")
+        for r in rows:
+            f.write(",".join(f"{v:.10g}" for v in r) + "\n")
+
+
 def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> RunResult:
     """Run ``sc`` headless; write ``out_dir/log.csv`` and ``out_dir/summary.json``.
 
@@ -151,15 +211,20 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
     n_total = round(sc.duration_s * sc.physics_rate_hz)
     per_log = sc.physics_rate_hz // sc.log_rate_hz
     chunk = per_log if source.period_steps is None else math.gcd(per_log, source.period_steps)
-    columns = BASE_COLUMNS + [a.column for a in vehicle.actuators] + [f"cmd_{a.name}" for a in vehicle.actuators]
+    extra = list(getattr(source, "log_columns", []))
+    columns = (BASE_COLUMNS + [a.column for a in vehicle.actuators]
+               + [f"cmd_{a.name}" for a in vehicle.actuators] + extra)
+    row = (lambda t_s, x, u: log_row(vehicle, t_s, x, u) + source.log_values()) if extra else \
+        (lambda t_s, x, u: log_row(vehicle, t_s, x, u))
     log = CsvLog(out / "log.csv", columns)
     bar = Progress(progress, sc.duration_s)
     t_wall0 = time.perf_counter()
     exit_code, message = 0, "completed"
     alt = [-x[2], -x[2]]
+    x0_ne = (float(x[0]), float(x[1]))
     try:
         u = source.reset(0, x)
-        log.write(log_row(vehicle, 0.0, x, u))
+        log.write(row(0.0, x, u))
         while clock.step_index < n_total:
             n = min(chunk, n_total - clock.step_index)
             x_prev = x.copy()
@@ -170,12 +235,12 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
                 exit_code = 1
                 message = (f"state became non-finite at t = {clock.t_s:.6f} s (step {clock.step_index}): "
                            + ", ".join(bad))
-                log.write(log_row(vehicle, clock.t_s, x_prev, u))
+                log.write(row(clock.t_s, x_prev, u))
                 break
             clock.advance(n)
             alt[0], alt[1] = min(alt[0], -x[2]), max(alt[1], -x[2])
             if clock.step_index % per_log == 0 or clock.step_index == n_total:
-                log.write(log_row(vehicle, clock.t_s, x, u))
+                log.write(row(clock.t_s, x, u))
                 bar.update(clock.t_s)
             if source.period_steps is not None and clock.step_index % source.period_steps == 0:
                 u = source.update(clock.t_us, x)
@@ -209,5 +274,11 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
             "final": final,
             "source": source.stats(),
         }
+        if sc.controller_kind == "builtin":
+            summary.update(_builtin_summary(sc, summary, x0_ne, final))
+            if not summary["ok"] and exit_code == 0:
+                exit_code, message = 1, "criteria not met: " + "; ".join(summary["criteria_failed"])
+                summary["exit_code"], summary["message"] = exit_code, message
+            _write_corridor(vehicle, source, out)
         (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
     return RunResult(exit_code, summary, message)

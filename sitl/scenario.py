@@ -42,6 +42,29 @@ class ExternalConfig:
 
 
 @dataclass(frozen=True)
+class BuiltinConfig:
+    """``[controller] kind = "builtin"``: the vehicle's reference controller and its setpoints.
+
+    Each setpoint is a number or ``((t_s, value), ...)`` pairs (linear between, held after).
+    """
+    speed_m_s: float | tuple = 0.0
+    altitude_m: float | tuple = 100.0
+    heading_deg: float | tuple = 0.0
+    control_rate_hz: int = 250
+    from_trim: bool = True       # start on the trim corridor at the first setpoints
+
+
+@dataclass(frozen=True)
+class Criteria:
+    """``[criteria]``: what ``ok`` in the summary requires besides a completed run."""
+    max_altitude_error_m: float | None = None
+    max_altitude_lost_m: float | None = None
+    max_sideslip_deg: float | None = None
+    paper_tolerance: float | None = None    # tilt-wing transitions: time, distance, energy vs Table 2
+    require_transition: bool = False
+
+
+@dataclass(frozen=True)
 class Scenario:
     path: str
     vehicle: str                                   # built-in name or absolute path to a TOML
@@ -66,17 +89,22 @@ class Scenario:
     commands: dict[str, float] = field(default_factory=dict)
     trim: str | None = None                        # "hover": open-loop commands from a hover trim
     external: ExternalConfig | None = None         # kind "external"
+    builtin: BuiltinConfig | None = None           # kind "builtin"
+    criteria: Criteria = field(default_factory=Criteria)
 
 
 _TOP = {"vehicle", "duration_s", "physics_rate_hz", "log_rate_hz", "seed", "environment",
-        "initial", "controller"}
+        "initial", "controller", "criteria"}
 _ENV = {"gravity_m_s2", "air_density_kg_m3", "wind_ned_m_s", "home_alt_msl_m", "home_lat_deg", "home_lon_deg"}
 _INIT = {"position_ned_m", "euler_deg", "quaternion_wxyz", "velocity_ned_m_s", "rates_frd_rad_s",
-         "on_ground", "actuators"}
+         "on_ground", "actuators", "from_trim"}
 _CTRL_OPEN = {"kind", "commands", "trim"}
 _CTRL_EXTERNAL = {"kind", "transport", "host", "port", "instance", "exchange_rate_hz", "speed_factor",
                   "max_speed", "reply_timeout_s", "max_timeouts", "connect_timeout_s", "gps_delay_s", "noise"}
-CONTROLLER_KINDS = ("open_loop", "external")
+_CTRL_BUILTIN = {"kind", "speed_m_s", "altitude_m", "heading_deg", "control_rate_hz"}
+_CRITERIA = {"max_altitude_error_m", "max_altitude_lost_m", "max_sideslip_deg", "paper_tolerance",
+             "require_transition"}
+CONTROLLER_KINDS = ("open_loop", "external", "builtin")
 
 
 class _Reader:
@@ -198,11 +226,22 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
     kind = ctrl.string("kind", "open_loop")
     if kind not in CONTROLLER_KINDS:
         raise ctrl.err("kind", f"one of {', '.join(CONTROLLER_KINDS)}, got {kind!r}")
-    ctrl.check_keys(_CTRL_EXTERNAL if kind == "external" else _CTRL_OPEN)
+    ctrl.check_keys({"external": _CTRL_EXTERNAL, "builtin": _CTRL_BUILTIN}.get(kind, _CTRL_OPEN))
+    if "from_trim" in init.t and kind != "builtin":
+        raise init.err("from_trim", "only with [controller] kind = \"builtin\"")
     trim = ctrl.string("trim", None)
     if trim not in (None, "hover"):
         raise ctrl.err("trim", f"\"hover\" or absent, got {trim!r}")
     external = _external(ctrl, phys) if kind == "external" else None
+    builtin = _builtin(ctrl, init, phys) if kind == "builtin" else None
+    crit = r.sub("criteria")
+    crit.check_keys(_CRITERIA)
+    criteria = Criteria(
+        max_altitude_error_m=crit.number("max_altitude_error_m", None, 0.0),
+        max_altitude_lost_m=crit.number("max_altitude_lost_m", None, 0.0),
+        max_sideslip_deg=crit.number("max_sideslip_deg", None, 0.0),
+        paper_tolerance=crit.number("paper_tolerance", None, 0.0, 10.0),
+        require_transition=crit.boolean("require_transition", False))
     # PX4's simulators take home from PX4_HOME_LAT/LON/ALT; the scenario's own keys win
     home = {}
     for key, var, default, lo, hi in (("home_lat_deg", "PX4_HOME_LAT", PX4_DEFAULT_HOME_LAT_DEG, -90.0, 90.0),
@@ -229,7 +268,37 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
         on_ground=init.boolean("on_ground", False),
         initial_actuators=init.number_table("actuators"),
         controller_kind=kind, commands=ctrl.number_table("commands"), trim=trim, external=external,
+        builtin=builtin, criteria=criteria,
     )
+
+
+def _setpoint(ctrl: _Reader, key: str, default: float, lo: float, hi: float):
+    """A number, or ``[[t_s, value], ...]`` with increasing times, each value in [lo, hi]."""
+    v = ctrl.t.get(key, default)
+    expected = f"a number in [{lo:g}, {hi:g}] or a list of [time_s, value] pairs with increasing times"
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise ctrl.err(key, f"{expected}, got {v!r}")
+        return float(v)
+    ok = (isinstance(v, list) and v and all(
+        isinstance(p, list) and len(p) == 2
+        and all(isinstance(e, (int, float)) and not isinstance(e, bool) and math.isfinite(e) for e in p)
+        for p in v))
+    if not ok or any(not lo <= p[1] <= hi for p in v) or any(b[0] <= a[0] for a, b in zip(v, v[1:])):
+        raise ctrl.err(key, f"{expected}, got {v!r}")
+    return tuple((float(a), float(b)) for a, b in v)
+
+
+def _builtin(ctrl: _Reader, init: _Reader, physics_rate_hz: int) -> BuiltinConfig:
+    """The ``[controller]`` keys of kind "builtin" (see README, *Built-in controller*)."""
+    rate = ctrl.integer("control_rate_hz", 250, 1)
+    if physics_rate_hz % rate:
+        raise ctrl.err("control_rate_hz", f"a divisor of physics_rate_hz ({physics_rate_hz}), got {rate}")
+    return BuiltinConfig(
+        speed_m_s=_setpoint(ctrl, "speed_m_s", 0.0, 0.0, 100.0),
+        altitude_m=_setpoint(ctrl, "altitude_m", 100.0, -500.0, 10000.0),
+        heading_deg=_setpoint(ctrl, "heading_deg", 0.0, -3600.0, 3600.0),
+        control_rate_hz=rate, from_trim=init.boolean("from_trim", True))
 
 
 def _env_number(path: Path, name: str) -> float | None:
