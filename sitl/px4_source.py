@@ -106,7 +106,7 @@ class Px4LockstepSource:
         self.baro = Barometer(BARO_PERIOD_US / US_PER_S, on("baro"))
         self.airspeed = Airspeed(DIFF_PERIOD_US / US_PER_S, on("airspeed"))
         self.gps = Gps(self.home, GPS_PERIOD_US / US_PER_S, cfg.gps_delay_s, dt, on("gps"))
-        self.channels = [(c.index, c.actuator, c.scale, vehicle.actuators[c.actuator].cmd_min,
+        self.channels = [(c.index, c.actuator, c.scale, c.offset, vehicle.actuators[c.actuator].cmd_min,
                           vehicle.actuators[c.actuator].cmd_max) for c in vehicle.control_map.channels]
         self.u_idle = vehicle.command_vector({})
         self.u = self.u_idle.copy()
@@ -252,8 +252,8 @@ class Px4LockstepSource:
             self.u[:] = self.u_idle
         else:
             u = self.u
-            for ci, ai, scale, lo, hi in self.channels:
-                u[ai] = min(max(scale * controls[ci], lo), hi)
+            for ci, ai, scale, offset, lo, hi in self.channels:
+                u[ai] = min(max(offset + scale * controls[ci], lo), hi)
         return t_reply
 
     def _command(self, f: mav.Frame) -> None:

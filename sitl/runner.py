@@ -36,6 +36,16 @@ class RunResult:
     message: str
 
 
+def warm_up(vehicle: Vehicle, x: np.ndarray) -> None:
+    """Load (or, on a fresh machine, compile) the vehicle's jitted functions before the clock
+    starts, so an autopilot in lockstep never waits tens of seconds for the first exchange and
+    the wall time of a run measures the run."""
+    u = np.zeros(len(vehicle.actuators))
+    vehicle.step(x.copy(), u, 1e-3, 1)
+    vehicle.outputs(0.0, x, u)
+    quat_to_euler(x[S.QUAT])
+
+
 def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
     """Vehicle (with the scenario's environment), initial state and actuator source."""
     vehicle = load_vehicle(sc.vehicle, origin=sc.path)
@@ -63,6 +73,7 @@ def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
         act[i] = vehicle.steady_actuator_states(vehicle.command_vector({name: cmd}))[i]
     x = vehicle.initial_state(sc.position_ned_m, q, sc.velocity_ned_m_s, sc.rates_frd_rad_s,
                               act, on_ground=sc.on_ground)
+    warm_up(vehicle, x)     # before any socket is opened
     if sc.controller_kind == "external":
         from .px4_source import Px4LockstepSource
         return vehicle, x, Px4LockstepSource(vehicle, sc, np.random.default_rng(sc.seed))

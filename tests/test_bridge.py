@@ -33,6 +33,16 @@ ALL_SENSORS = ("imu", "mag", "baro", "airspeed", "gps")
 DEADLINE_S = 20.0          # no single test waits longer than this for anything
 
 
+@pytest.fixture(scope="module", autouse=True)
+def compiled_physics():
+    """Compile (or load) the tailsitter's jitted physics before any test starts a clock: on a
+    fresh machine the first compile takes longer than the peers' deadlines."""
+    from sitl.runner import warm_up
+    from vehicle_models.tailsitter import Tailsitter
+    v = Tailsitter()
+    warm_up(v, v.initial_state((0.0, 0.0, -10.0)))
+
+
 def free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -572,3 +582,29 @@ def test_bad_input_exits_2_with_one_message(tmp_path, capsys):
     sc.write_text('[controller]\nkind = "open_loop"\nport = 4560\n')
     assert main(["run", str(sc)]) == 2
     assert "controller.port" in capsys.readouterr().err
+
+
+def test_tiltwing_px4_outputs_act_as_px4_expects():
+    """Through the [px4] table, a positive output on each surface channel produces the moment
+    PX4's default CA_SV_CS torque sign for that surface type asks for (1042 layout), and the tilt
+    servo's -1..1 spans hover (wing 90 deg) to cruise (wing 0)."""
+    from sitl.control import tiltwing_ctrl as tc
+    from vehicle_models import state as S
+    from vehicle_models.tiltwing import Tiltwing
+
+    v = Tiltwing()
+    cor, _ = tc.build_tables(v)
+    x0, u0 = cor["x"][-1].copy(), cor["u"][-1].copy()           # 30 m/s wing-borne cruise trim
+    base = v.derivatives(0.0, x0, u0)
+    cmap = {c.index: c for c in v.control_map.channels}
+    # PX4 defaults: left aileron TRQ_R -0.5, right aileron +0.5, elevator TRQ_P +0.5, rudder TRQ_Y +0.5
+    for index, axis, sign in ((6, 0, -1.0), (7, 0, +1.0), (8, 1, +1.0), (9, 2, +1.0)):
+        c = cmap[index]
+        x = x0.copy()
+        a = v.actuators[c.actuator]
+        x[S.I_ACT0 + c.actuator] = a.scale * (c.offset + c.scale * 0.05)   # small: no stall
+        dw = v.derivatives(0.0, x, u0)[S.RATE] - base[S.RATE]
+        assert np.sign(dw[axis]) == sign and abs(dw[axis]) > 0.1, (a.name, dw)
+    tilt = cmap[4]
+    assert v.actuators[tilt.actuator].name == "wing_tilt"
+    assert tilt.offset + tilt.scale * -1.0 == 1.0 and tilt.offset + tilt.scale * 1.0 == 0.0

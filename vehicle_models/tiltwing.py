@@ -80,7 +80,7 @@ from .errors import ConfigError
 from .frames import quat_derivative, rot_b2n, rot_n2b
 from .jit import jit, jit_inline
 from .params import ParamReader
-from .vehicle import Vehicle
+from .vehicle import Vehicle, read_control_map
 
 DEFAULT_FILE = Path(__file__).with_name("tiltwing.toml")
 NACA_FILE = Path(__file__).with_name("data") / "naca0012_sheldahl_re0.36e6.csv"
@@ -729,7 +729,6 @@ class Tiltwing(Vehicle):
         p[P_REACH] = float(np.max(np.linalg.norm(pts, axis=1))) if len(pts) else 0.0
         naca = load_naca_table()
         pan = self._panels(r, naca, piv_w, piv_c, frd)
-        r.check_all_used()
         act = (
             S.Actuator("wing_tilt", "rad", 0.0, 1.0, p[P_KW], p[P_TW]),
             S.Actuator("canard_tilt", "rad", -1.0, 1.0, p[P_KC], p[P_TC]),
@@ -739,6 +738,8 @@ class Tiltwing(Vehicle):
             S.Actuator("aileron_left", "rad", -1.0, 1.0, p[P_KS], p[P_TS]),
             S.Actuator("aileron_right", "rad", -1.0, 1.0, p[P_KS], p[P_TS]),
         ) + tuple(S.Actuator(f"motor_{j}", "rad/s", 0.0, 1.0, p[P_KM], p[P_TM]) for j in range(1, 5))
+        self.control_map = read_control_map(r, act)
+        r.check_all_used()
         params = (p, pan, naca, propeller.load_apc_table(), pts)
         super().__init__(path, act, params, M, pts, k)
 

@@ -44,10 +44,11 @@ class Environment:
 
 @dataclass(frozen=True)
 class ControlChannel:
-    """One autopilot output driving one actuator: ``command = scale * controls[index]``."""
+    """One autopilot output driving one actuator: ``command = offset + scale * controls[index]``."""
     index: int          # position in HIL_ACTUATOR_CONTROLS.controls (PX4 output PWM_MAIN_FUNC<index+1>)
     actuator: int       # position in Vehicle.actuators
-    scale: float        # +1, or -1 where PX4's positive direction is the opposite of ours
+    scale: float        # +-1 for a straight or reversed output; e.g. -0.5 for PX4's -1..1 tilt servo on our 0..1 tilt
+    offset: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,8 @@ class ControlMap:
 def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: str = "px4") -> ControlMap | None:
     """Read ``[prefix]`` (``airframe``) and its ``[[prefix.output]]`` rows, or None if absent.
 
-    Each row: ``actuator = "<name>"``, ``control_index_nd`` (0..15), ``scale_nd`` (+1 or -1).
+    Each row: ``actuator = "<name>"``, ``control_index_nd`` (0..15), ``scale_nd`` (non-zero,
+    |scale| <= 10) and optionally ``offset_nd``: ``command = offset + scale * control``.
     Every actuator may appear once; unmapped actuators stay at zero command.
     """
     n = r.count(f"{prefix}.output")
@@ -77,12 +79,13 @@ def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: st
         idx = r.float(k + "control_index_nd", 0, N_CONTROLS - 1)
         if idx != int(idx) or int(idx) in used_idx:
             raise ConfigError(r.path, k + "control_index_nd", f"a whole number in 0..{N_CONTROLS - 1} used once, got {idx:g}")
-        scale = r.float(k + "scale_nd")
-        if scale not in (1.0, -1.0):
-            raise ConfigError(r.path, k + "scale_nd", f"1 or -1, got {scale:g}")
+        scale = r.float(k + "scale_nd", -10.0, 10.0)
+        if scale == 0.0:
+            raise ConfigError(r.path, k + "scale_nd", "a non-zero scale")
+        offset = r.float(k + "offset_nd", -10.0, 10.0) if (k + "offset_nd") in r.values else 0.0
         used_idx.add(int(idx))
         used_act.add(name)
-        channels.append(ControlChannel(int(idx), names.index(name), scale))
+        channels.append(ControlChannel(int(idx), names.index(name), scale, offset))
     return ControlMap(airframe, tuple(channels))
 
 
