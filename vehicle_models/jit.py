@@ -1,16 +1,19 @@
 """The one numba decorator of the physics code.
 
 ``error_model="numpy"``: a float division by zero gives inf/nan (caught by the run's finite-state
-check) instead of a Python exception, which removes a branch from every division.  Fast-math
-flags that keep IEEE semantics for NaN and inf (``nnan``/``ninf`` are *not* enabled, so a
-diverging run is still detected) and are deterministic for a given build: contraction to FMA,
-reassociation, reciprocal approximation, signed-zero freedom and approximate functions.
+check) instead of a Python exception, which removes a branch from every division.
+
+No fast-math: with LLVM's ``reassoc``/``contract``/``afn`` the tilt-wing's derivatives differed in
+the last bits between a freshly compiled process and one that loaded numba's on-disk cache
+(7e-14 m/s^2), enough for the trim-corridor solver to pick another branch, so a run on a fresh
+machine did not reproduce a run on a warm one.  Strict IEEE costs 13 % (tailsitter 2.3 -> 2.6 µs
+per step, tilt-wing 6.3 -> 7.1 µs) and makes results independent of the cache state.
 """
 from __future__ import annotations
 
 from numba import njit
 
-FASTMATH = {"contract", "reassoc", "arcp", "nsz", "afn"}
+FASTMATH = False   # see the module docstring
 
 
 def jit(fn):
