@@ -1,11 +1,17 @@
 """Setpoint schedules: a constant, or time/value pairs interpolated linearly and held at the ends."""
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 
 class Schedule:
-    """``value(t_s)``: piecewise-linear through ``[[t0, v0], [t1, v1], ...]`` (times increasing)."""
+    """``value(t_s)``: piecewise-linear through ``[[t0, v0], [t1, v1], ...]`` (times increasing).
+
+    Evaluated on plain floats with ``bisect`` (about 0.5 µs a call against ~6 µs for
+    ``np.interp`` on a scalar), since controllers call it every update.
+    """
 
     def __init__(self, points: list[tuple[float, float]] | float):
         if isinstance(points, (int, float)):
@@ -18,10 +24,17 @@ class Schedule:
         if np.any(np.diff(pts[:, 0]) <= 0.0):
             raise ValueError("times strictly increasing")
         self.t, self.v = pts[:, 0], pts[:, 1]
+        self._t, self._v = self.t.tolist(), self.v.tolist()
 
     def value(self, t_s: float) -> float:
-        return float(np.interp(t_s, self.t, self.v))
+        ts, vs = self._t, self._v
+        if t_s <= ts[0]:
+            return vs[0]
+        if t_s >= ts[-1]:
+            return vs[-1]
+        k = bisect.bisect_right(ts, t_s)
+        return vs[k - 1] + (vs[k] - vs[k - 1]) * (t_s - ts[k - 1]) / (ts[k] - ts[k - 1])
 
     @property
     def final(self) -> float:
-        return float(self.v[-1])
+        return self._v[-1]

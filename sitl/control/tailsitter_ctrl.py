@@ -276,27 +276,6 @@ def gain_tables(vehicle, settings: dict | None = None) -> tuple[dict[str, np.nda
 # --------------------------------------------------------------------------------------------
 # the controller
 # --------------------------------------------------------------------------------------------
-class _FastSchedule:
-    """``Schedule.value`` on plain floats (np.interp costs ~6 us a call, this ~0.5 us)."""
-
-    def __init__(self, s: Schedule):
-        self.t = [float(a) for a in s.t]
-        self.v = [float(a) for a in s.v]
-        self.i = 0
-
-    def value(self, t: float) -> float:
-        ts, vs = self.t, self.v
-        if t <= ts[0]:
-            return vs[0]
-        if t >= ts[-1]:
-            return vs[-1]
-        i = self.i if ts[self.i] <= t else 0
-        while ts[i + 1] < t:
-            i += 1
-        self.i = i
-        return vs[i] + (vs[i + 1] - vs[i]) * (t - ts[i]) / (ts[i + 1] - ts[i])
-
-
 class TailsitterController:
     """Gain-scheduled LQR flying the tailsitter on the trim corridor (``ActuatorSource``).
 
@@ -345,7 +324,7 @@ class TailsitterController:
         self.tables = tables
         self.period_steps = int(physics_rate_hz // control_rate_hz)
         self.dt = self.period_steps / float(physics_rate_hz)
-        self.speed_s, self.alt_s, self.head_s = (_FastSchedule(s) for s in (speed, altitude, heading))
+        self.speed_s, self.alt_s, self.head_s = speed, altitude, heading
         sp = tables["speed"]
         self.dv = float(sp[1] - sp[0])
         self.n = len(sp)

@@ -469,24 +469,6 @@ SETTLE_SPEED_M_S = 1.0          # end of the transition: target index reached an
 CANARD_AUTH_RAD = math.radians(10.0)
 
 
-class _FastSchedule:
-    """``Schedule.value`` on plain floats (no numpy in the control loop)."""
-
-    def __init__(self, sch: Schedule, scale: float = 1.0):
-        self.t = [float(a) for a in sch.t]
-        self.v = [float(a) * scale for a in sch.v]
-
-    def value(self, t):
-        ts, vs = self.t, self.v
-        if t <= ts[0]:
-            return vs[0]
-        if t >= ts[-1]:
-            return vs[-1]
-        k = bisect.bisect_right(ts, t)
-        f = (t - ts[k - 1]) / (ts[k] - ts[k - 1])
-        return vs[k - 1] + f * (vs[k] - vs[k - 1])
-
-
 def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -513,7 +495,7 @@ class TiltwingController:
         self.speeds = c["speed"]
         self.n = len(self.speeds)
         self.speed_list = [float(a) for a in self.speeds]
-        self._sched = [_FastSchedule(speed), _FastSchedule(altitude), _FastSchedule(heading)]
+        self._sched = [speed, altitude, heading]
         self.theta0 = c["theta"].astype(float)
         self.u0 = c["u"].astype(float)
         self.theta0_l = [float(a) for a in self.theta0]
