@@ -101,11 +101,13 @@ class CsvLog:
         self.columns = columns
         self.f: TextIO = open(path, "w", buffering=1 << 16, newline="\n")
         self.f.write(",".join(columns) + "\n")
+        self.fmt = ",".join(["%.10g"] * len(columns)) + "\n"
         self.rows = 0
         self.last: list[float] | None = None
 
     def write(self, row: list[float]) -> None:
-        self.f.write(",".join(f"{v:.10g}" for v in row) + "\n")
+        # one %-format for the whole row: same text as f"{v:.10g}" per value, a third of the time
+        self.f.write(self.fmt % tuple(row))
         self.rows += 1
         self.last = row
 
@@ -233,14 +235,17 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
     exit_code, message = 0, "completed"
     alt = [-x[2], -x[2]]
     x0_ne = (float(x[0]), float(x[1]))
+    x_prev = np.empty_like(x)
     try:
         u = source.reset(0, x)
         log.write(row(0.0, x, u))
         while clock.step_index < n_total:
             n = min(chunk, n_total - clock.step_index)
-            x_prev = x.copy()
+            np.copyto(x_prev, x)
             vehicle.step(x, u, dt, n, clock.t_s)
-            if not np.isfinite(x).all():
+            # one reduction instead of an elementwise test: NaN and inf propagate into the sum
+            # (an overflowing sum of finite states only costs the full check below)
+            if not math.isfinite(x.sum()) and not np.isfinite(x).all():
                 k, bad = _first_bad_step(vehicle, x_prev, u, dt, n, clock.t_s)
                 clock.advance(k)
                 exit_code = 1

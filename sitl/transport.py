@@ -15,6 +15,7 @@ import select
 import socket
 import time
 
+SPIN_S = 300e-6      # busy-poll before sleeping in select (see _spin)
 _RECV_BYTES = 1 << 16
 
 
@@ -90,7 +91,7 @@ class TcpServer:
         if self.conn is None:
             return b""
         try:
-            data = self.conn.recv(_RECV_BYTES)
+            data = _spin(self.conn.recv, timeout_s)
         except BlockingIOError:
             if timeout_s <= 0.0 or not select.select([self.conn], [], [], timeout_s)[0]:
                 return None
@@ -151,7 +152,7 @@ class UdpPeer:
     def recv(self, timeout_s: float) -> bytes | None:
         """One datagram within ``timeout_s`` (None: nothing)."""
         try:
-            return self.sock.recvfrom(_RECV_BYTES)[0]
+            return _spin(self.sock.recvfrom, timeout_s)[0]
         except (BlockingIOError, ConnectionRefusedError):
             pass
         if timeout_s <= 0.0 or not select.select([self.sock], [], [], timeout_s)[0]:
@@ -163,6 +164,23 @@ class UdpPeer:
 
     def close(self) -> None:
         self.sock.close()
+
+
+def _spin(recv, timeout_s: float):
+    """``recv(_RECV_BYTES)`` retried for up to ``SPIN_S`` before the caller sleeps in ``select``.
+
+    A lockstep reply usually arrives within tens of microseconds; putting the process to sleep
+    and waking it costs about as much again, so a short bounded poll first raised the TCP
+    exchange rate from 26x to over 30x real time (bench/bench_bridge.py).  Raises
+    BlockingIOError when nothing came.
+    """
+    end = time.perf_counter() + min(SPIN_S, max(timeout_s, 0.0))
+    while True:
+        try:
+            return recv(_RECV_BYTES)
+        except BlockingIOError:
+            if time.perf_counter() >= end:
+                raise
 
 
 def parse_host_port(text: str) -> tuple[str, int]:
