@@ -172,6 +172,10 @@ def main(argv: list[str] | None = None) -> int:
             for path in plot_run(args.run_dir):
                 print(path)
             return 0
+    except BrokenPipeError:
+        # stdout closed early (e.g. `| head`): the run itself finished and wrote its files
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except ConfigError as e:
         print(f"vtol-sitl: error: {e}", file=sys.stderr)
         return 2

@@ -239,10 +239,13 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
     try:
         u = source.reset(0, x)
         log.write(row(0.0, x, u))
+        # the compiled stepper itself, not the Python method around it (1.6 µs a call)
+        step, params = type(vehicle).step_n_impl, vehicle.params
+        period = source.period_steps
         while clock.step_index < n_total:
             n = min(chunk, n_total - clock.step_index)
             np.copyto(x_prev, x)
-            vehicle.step(x, u, dt, n, clock.t_s)
+            step(x, u, params, dt, n, clock.t_s)
             # one reduction instead of an elementwise test: NaN and inf propagate into the sum
             # (an overflowing sum of finite states only costs the full check below)
             if not math.isfinite(x.sum()) and not np.isfinite(x).all():
@@ -254,11 +257,16 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
                 log.write(row(clock.t_s, x_prev, u))
                 break
             clock.advance(n)
-            alt[0], alt[1] = min(alt[0], -x[2]), max(alt[1], -x[2])
-            if clock.step_index % per_log == 0 or clock.step_index == n_total:
+            k = clock.step_index
+            h = -float(x[2])
+            if h < alt[0]:
+                alt[0] = h
+            elif h > alt[1]:
+                alt[1] = h
+            if k % per_log == 0 or k == n_total:
                 log.write(row(clock.t_s, x, u))
                 bar.update(clock.t_s)
-            if source.period_steps is not None and clock.step_index % source.period_steps == 0:
+            if period is not None and k % period == 0:
                 u = source.update(clock.t_us, x)
     except SourceError as e:
         exit_code, message = 1, f"t = {clock.t_s:.6f} s (step {clock.step_index}): {e}"
