@@ -1,4 +1,5 @@
-"""Fixed-step classical Runge-Kutta (RK4) pieces shared by every vehicle's ``step_n``.
+"""Fixed-step classical Runge-Kutta (RK4) pieces shared by every vehicle's ``step_n``, and the
+actuator saturation of their right-hand sides.
 
 Numba cannot cache a function that takes another jitted function as an argument, so each vehicle
 module writes its own four-stage loop around its own ``derivatives_into`` with these helpers.
@@ -31,3 +32,9 @@ def finish(x: np.ndarray, k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np
     n = math.sqrt(x[I_Q0] ** 2 + x[I_Q0 + 1] ** 2 + x[I_Q0 + 2] ** 2 + x[I_Q0 + 3] ** 2)
     for i in range(I_Q0, I_Q0 + 4):
         x[i] /= n
+
+
+@jit
+def clip(v: float, lo: float, hi: float) -> float:
+    """``v`` limited to ``[lo, hi]`` (actuator saturation; a NaN stays NaN and is caught)."""
+    return lo if v < lo else (hi if v > hi else v)

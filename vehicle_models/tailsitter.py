@@ -64,11 +64,6 @@ N_ACT = 4
 NX = S.I_ACT0 + N_ACT
 
 
-@jit
-def _clip(v: float, lo: float, hi: float) -> float:
-    return lo if v < lo else (hi if v > hi else v)
-
-
 @jit_inline
 def _wrench(x, u, params, dx):
     """Forces/moments (body) without gravity; also writes the actuator and charge derivatives.
@@ -90,8 +85,8 @@ def _wrench(x, u, params, dx):
     tau_m, tau_s = p[P_TAU_M], p[P_TAU_S]
     om_max, d_max = p[P_OMEGA_MAX], p[P_DELTA_MAX]
     for i in range(2):
-        dx[a0 + i] = (om_max * _clip(u[i], 0.0, 1.0) - x[a0 + i]) / tau_m
-        dx[a0 + 2 + i] = (d_max * _clip(u[2 + i], -1.0, 1.0) - x[a0 + 2 + i]) / tau_s
+        dx[a0 + i] = (om_max * integrator.clip(u[i], 0.0, 1.0) - x[a0 + i]) / tau_m
+        dx[a0 + 2 + i] = (d_max * integrator.clip(u[2 + i], -1.0, 1.0) - x[a0 + 2 + i]) / tau_s
 
     fx = fy = fz = mx = my = mz = 0.0
     diam = p[P_PROP_D]

@@ -138,11 +138,6 @@ NX = S.I_ACT0 + N_ACT
 
 
 @jit_inline
-def _clip(v, lo, hi):
-    return lo if v < lo else (hi if v > hi else v)
-
-
-@jit_inline
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
@@ -395,16 +390,16 @@ def _wrench(x, u, params, dx):
 def _actuators(x, u, p, dx):
     """First-order actuators (eqs. 32-33) into dx; returns the tilt accelerations (U held)."""
     a0 = S.I_ACT0
-    cmd_w = _clip(p[P_KW] * _clip(u[A_WING], 0.0, 1.0), p[P_WMIN], p[P_WMAX])
-    cmd_c = _clip(p[P_KC] * _clip(u[A_CANARD], -1.0, 1.0), p[P_CMIN], p[P_CMAX])
+    cmd_w = integrator.clip(p[P_KW] * integrator.clip(u[A_WING], 0.0, 1.0), p[P_WMIN], p[P_WMAX])
+    cmd_c = integrator.clip(p[P_KC] * integrator.clip(u[A_CANARD], -1.0, 1.0), p[P_CMIN], p[P_CMAX])
     ddw = (cmd_w - x[a0]) / p[P_TW]
     ddc = (cmd_c - x[a0 + 1]) / p[P_TC]
     dx[a0] = ddw
     dx[a0 + 1] = ddc
     for i in range(A_FLAP, A_M1):
-        dx[a0 + i] = (p[P_KS] * _clip(u[i], -1.0, 1.0) - x[a0 + i]) / p[P_TS]
+        dx[a0 + i] = (p[P_KS] * integrator.clip(u[i], -1.0, 1.0) - x[a0 + i]) / p[P_TS]
     for j in range(4):
-        dx[a0 + A_M1 + j] = (p[P_KM] * _clip(u[A_M1 + j], 0.0, 1.0) - x[a0 + A_M1 + j]) / p[P_TM]
+        dx[a0 + A_M1 + j] = (p[P_KM] * integrator.clip(u[A_M1 + j], 0.0, 1.0) - x[a0 + A_M1 + j]) / p[P_TM]
     return -ddw / p[P_TW], -ddc / p[P_TC]
 
 
