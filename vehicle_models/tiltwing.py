@@ -404,6 +404,15 @@ def _actuators(x, u, p, dx):
 
 
 @jit_inline
+def _add_parallel_axis(j00, j11, j22, j01, j02, j12, i00, i11, i22, i01, i02, i12, m, rx, ry, rz):
+    """``J + I + m (|r|^2 1 - r r^T)``: a body's own inertia (about its CG, in body axes) moved to
+    the reference point by the parallel-axis theorem and added; symmetric, 6 components."""
+    rr = rx * rx + ry * ry + rz * rz
+    return (j00 + i00 + m * (rr - rx * rx), j11 + i11 + m * (rr - ry * ry), j22 + i22 + m * (rr - rz * rz),
+            j01 + i01 - m * rx * ry, j02 + i02 - m * rx * rz, j12 + i12 - m * ry * rz)
+
+
+@jit_inline
 def derivatives_into(t, x, u, params, dx):
     """``dx = f(t, x, u)`` of the multi-body tilt-wing (time-invariant)."""
     p = params[0]
@@ -432,20 +441,10 @@ def derivatives_into(t, x, u, params, dx):
     # fixed part's gyroscopic term before adding the groups
     hf0, hf1, hf2 = _symv(j00, j11, j22, j01, j02, j12, w0, w1, w2)
     g0, g1, g2 = _cross(w0, w1, w2, hf0, hf1, hf2)
-    rr = rwx * rwx + rwy * rwy + rwz * rwz
-    j00 += w00 + mw * (rr - rwx * rwx)
-    j11 += w11 + mw * (rr - rwy * rwy)
-    j22 += w22 + mw * (rr - rwz * rwz)
-    j01 += w01 - mw * rwx * rwy
-    j02 += w02 - mw * rwx * rwz
-    j12 += w12 - mw * rwy * rwz
-    rr = rcx * rcx + rcy * rcy + rcz * rcz
-    j00 += c00 + mc * (rr - rcx * rcx)
-    j11 += c11 + mc * (rr - rcy * rcy)
-    j22 += c22 + mc * (rr - rcz * rcz)
-    j01 += c01 - mc * rcx * rcy
-    j02 += c02 - mc * rcx * rcz
-    j12 += c12 - mc * rcy * rcz
+    j00, j11, j22, j01, j02, j12 = _add_parallel_axis(j00, j11, j22, j01, j02, j12, w00, w11, w22,
+                                                      w01, w02, w12, mw, rwx, rwy, rwz)
+    j00, j11, j22, j01, j02, j12 = _add_parallel_axis(j00, j11, j22, j01, j02, j12, c00, c11, c22,
+                                                      c01, c02, c12, mc, rcx, rcy, rcz)
     # linear row rhs
     c1x, c1y, c1z = _cross(w0, w1, w2, sx, sy, sz)
     t0, t1, t2 = _cross(w0, w1, w2, c1x, c1y, c1z)

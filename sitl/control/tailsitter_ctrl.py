@@ -64,7 +64,7 @@ import time
 import numpy as np
 
 from vehicle_models import state as S
-from vehicle_models.frames import euler_to_quat, quat_mul
+from vehicle_models.frames import euler_to_quat, quat_mul, quat_to_euler, rot_n2b
 
 from . import cache
 from .linear import jacobians, lqr
@@ -599,11 +599,10 @@ class TailsitterController:
         att = math.sqrt(ea[0] * ea[0] + ea[1] * ea[1] + ea[2] * ea[2])
         if att > self.max_att_err:
             self.max_att_err = att
-        pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2.0 * (qw * qy - qx * qz)))))
+        pitch = math.degrees(quat_to_euler(xa[S.QUAT])[1])
         beta = 0.0
         if vt > 5.0:
-            vy_b = (2.0 * (qx * qy - qw * qz) * an + (1.0 - 2.0 * (qx * qx + qz * qz)) * ae
-                    + 2.0 * (qy * qz + qw * qx) * ad)
+            vy_b = rot_n2b(qw, qx, qy, qz, an, ae, ad)[1]
             beta = math.degrees(math.asin(max(-1.0, min(1.0, vy_b / vt))))
             if abs(beta) > self.max_beta:
                 self.max_beta = abs(beta)

@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from vehicle_models import state as S
+from vehicle_models.frames import euler_to_quat, quat_to_dcm, quat_to_euler, rot_n2b
 
 from . import cache
 from .linear import lqr
@@ -299,21 +300,6 @@ def solver_comparison(vehicle, speeds=(0.1, 5.0, 12.0, 16.6), settings: dict = S
 # --------------------------------------------------------------------------------------------------------------
 # linearisation in reduced coordinates
 
-def _euler_quat(phi, th, psi):
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cp, sp = math.cos(0.5 * th), math.sin(0.5 * th)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
-def _dcm(q):
-    w, a, b, c = q
-    return np.array([[1 - 2 * (b * b + c * c), 2 * (a * b - w * c), 2 * (a * c + w * b)],
-                     [2 * (a * b + w * c), 1 - 2 * (a * a + c * c), 2 * (b * c - w * a)],
-                     [2 * (a * c - w * b), 2 * (b * c + w * a), 1 - 2 * (a * a + b * b)]])
-
-
 def reduced_model(vehicle, x0: np.ndarray, u0: np.ndarray, theta0: float):
     """``(F, z0, v0)``: ``z_dot = F(z, v)`` in the reduced coordinates (module docstring) at a trim point."""
     f = type(vehicle).derivatives_into
@@ -333,8 +319,8 @@ def reduced_model(vehicle, x0: np.ndarray, u0: np.ndarray, theta0: float):
     dx = np.empty(n)
 
     def F(z, v):
-        q = _euler_quat(z[6], z[7], z[8])
-        R = _dcm(q)
+        q = euler_to_quat(z[6], z[7], z[8])
+        R = quat_to_dcm(q)
         x = np.zeros(n)
         x[2] = -z[9]
         x[3:6] = R @ z[0:3]
@@ -555,26 +541,11 @@ class TiltwingController:
     def update(self, t_us: int, x: np.ndarray) -> np.ndarray:
         t = t_us * 1e-6
         i = self.i
+        phi, th, psi = quat_to_euler(x[S.QUAT])
         x = x.tolist()
-        qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-        # body velocity v_B = R^T v_N
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        r01 = 2.0 * (qx * qy - qw * qz)
-        r02 = 2.0 * (qx * qz + qw * qy)
-        r10 = 2.0 * (qx * qy + qw * qz)
-        r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-        r12 = 2.0 * (qy * qz - qw * qx)
-        r20 = 2.0 * (qx * qz - qw * qy)
-        r21 = 2.0 * (qy * qz + qw * qx)
-        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        vn, ve, vd = x[3] - self.wind[0], x[4] - self.wind[1], x[5] - self.wind[2]
-        ub = r00 * vn + r10 * ve + r20 * vd
-        vb = r01 * vn + r11 * ve + r21 * vd
-        wb = r02 * vn + r12 * ve + r22 * vd
-        phi = math.atan2(r21, r22)
-        s = -r20
-        th = math.asin(s if -1.0 < s < 1.0 else math.copysign(1.0, s))
-        psi = math.atan2(r10, r00)
+        # air-relative body velocity v_B = R^T (v_N - wind)
+        ub, vb, wb = rot_n2b(x[6], x[7], x[8], x[9],
+                             x[3] - self.wind[0], x[4] - self.wind[1], x[5] - self.wind[2])
         p, q, r = x[10], x[11], x[12]
         h = -x[2]
         hsp = self._sched[1].value(t)
