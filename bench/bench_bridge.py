@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -34,9 +35,15 @@ def _reply() -> bytes:
 def peer_main(kind: str, mode: str, port: int) -> None:
     """The peer process: TCP client of ``port`` or UDP server (prints its port); answers every read.
 
-    ``mode`` ("lockstep" or "echo") only names the run; the peer does the same in both.
+    ``mode`` "ground_truth" also asks, with its first reply, for HIL_STATE_QUATERNION every 5 ms
+    as PX4's SimulatorMavlink does; "lockstep" and "echo" only name the run.
     """
     reply = _reply()
+    first = reply
+    if mode == "ground_truth":
+        first = reply + mav.Encoder(1, 1).frame(mav.MSG_COMMAND_LONG, struct.pack(
+            "<7fHBBB", float(mav.MSG_HIL_STATE_QUATERNION), 5000.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            mav.MAV_CMD_SET_MESSAGE_INTERVAL, 1, 51, 0))
     if kind == "tcp":
         deadline = time.monotonic() + 30.0
         while True:
@@ -68,10 +75,12 @@ def peer_main(kind: str, mode: str, port: int) -> None:
     try:
         # one reply per read: in lockstep each read is one exchange's bundle (HIL_SENSOR first);
         # a read that merged freewheel bundles only costs the bridge nothing
-        while True:
-            if not recv(65536):
-                break
-            send(reply)
+        if recv(65536):
+            send(first)
+            while True:
+                if not recv(65536):
+                    break
+                send(reply)
     except (TimeoutError, ConnectionResetError, BrokenPipeError):
         pass
     finally:
@@ -123,7 +132,7 @@ def ping_pong(kind: str, n: int = 20000) -> float:
         _finish(proc)
 
 
-def bridge(kind: str, seconds: float) -> dict:
+def bridge(kind: str, seconds: float, mode: str = "lockstep") -> dict:
     from sitl.runner import run_scenario
     from sitl.scenario import parse_scenario
 
@@ -131,9 +140,9 @@ def bridge(kind: str, seconds: float) -> dict:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        proc = _spawn("tcp", "lockstep", port)
+        proc = _spawn("tcp", mode, port)
     else:
-        proc = _spawn("udp", "lockstep")
+        proc = _spawn("udp", mode)
         port = int(proc.stdout.readline())
     raw = {"vehicle": "tailsitter", "duration_s": seconds, "physics_rate_hz": 1000,
            "initial": {"position_ned_m": [0.0, 0.0, -100.0], "euler_deg": [0.0, 90.0, 0.0]},
@@ -148,7 +157,8 @@ def bridge(kind: str, seconds: float) -> dict:
     # over the lockstep part only: the wall time before it is the peer process starting up
     rate = (st["lockstep_exchanges"] - 1) / st["lockstep_wall_s"]
     return {"ok": res.exit_code == 0, "exchanges": st["exchanges"], "lockstep": st["lockstep_exchanges"],
-            "rate": rate, "rtf": rate / 250.0, "timeouts": st["reply_timeouts"]}
+            "rate": rate, "rtf": rate / 250.0, "timeouts": st["reply_timeouts"],
+            "hil_state_interval_us": st["hil_state_interval_us"]}
 
 
 def main() -> None:
@@ -161,11 +171,16 @@ def main() -> None:
     for kind in ("tcp", "udp"):
         pp = ping_pong(kind)
         b = bridge(kind, args.seconds)
-        print(f"  {kind.upper()}: {b['rate']:8.0f} exchanges/s  {b['rtf']:6.1f}x real time  "
-              f"({1e6 / b['rate']:5.1f} us/exchange, {b['lockstep']}/{b['exchanges']} lockstep, "
-              f"{b['timeouts']} timeouts{'' if b['ok'] else ', FAILED'});  raw ping-pong "
-              f"{pp:8.0f} round trips/s ({1e6 / pp:5.1f} us)")
+        print(f"  {kind.upper()}: {_figures(b)};  raw ping-pong {pp:8.0f} round trips/s ({1e6 / pp:5.1f} us)")
+    for kind in ("tcp", "udp"):
+        b = bridge(kind, args.seconds, "ground_truth")
+        assert b["hil_state_interval_us"] == 5000, b
+        print(f"  {kind.upper()} + HIL_STATE_QUATERNION at 200 Hz, as PX4 asks: {_figures(b)}")
 
+
+def _figures(b: dict) -> str:
+    return (f"{b['rate']:8.0f} exchanges/s  {b['rtf']:6.1f}x real time  ({1e6 / b['rate']:5.1f} us/exchange, "
+            f"{b['lockstep']}/{b['exchanges']} lockstep, {b['timeouts']} timeouts{'' if b['ok'] else ', FAILED'})")
 
 if __name__ == "__main__":
     if len(sys.argv) == 5 and sys.argv[1] == "--peer":

@@ -27,6 +27,7 @@ import numpy as np
 from vehicle_models import ConfigError, Vehicle
 from vehicle_models import state as S
 from vehicle_models.atmosphere import RHO0_KG_M3
+from vehicle_models.jit import jit, jit_inline
 
 from . import mavlink_io as mav
 from .clock import US_PER_S
@@ -36,13 +37,25 @@ from .sensors import (
     GPS_EPH_M,
     GPS_EPV_M,
     GPS_SATELLITES,
-    Airspeed,
-    Barometer,
+    M_ACCEL,
+    M_DIFF_PRESSURE,
+    M_GYRO,
+    M_MAG,
+    M_N,
+    M_PRESSURE,
+    M_TEMPERATURE,
+    SAMPLED_BARO,
+    SAMPLED_DIFF,
+    SAMPLED_MAG,
+    SU_HOME_ALT,
+    SU_MEAS,
+    SUITE_DEVIATES,
     Gps,
     Home,
-    Imu,
-    Magnetometer,
     NormalStream,
+    SensorSuite,
+    flat_earth_geodetic,
+    sample_suite,
     wmm_field_ned_T,
 )
 from .transport import TcpServer, UdpPeer
@@ -63,6 +76,113 @@ _WARN_FIRST = 5                             # warnings of one kind printed befor
 
 def _stderr(msg: str) -> None:
     print(f"vtol-sitl: warning: {msg}", file=sys.stderr, flush=True)
+
+
+# --- the compiled per-exchange work --------------------------------------------------------------
+CONTROLS_APPLIED, CONTROLS_DISARMED, CONTROLS_NOT_FINITE = 0, 1, 2
+NOT_ONE_ACTUATOR_FRAME = -1
+
+
+@jit
+def _exchange_frames(t_us, x, out, suite, z, iz, buf, seq, system_id, component_id, home_lat_deg, home_lon_deg,
+                     ground_truth):
+    """Sample the sensor suite at ``t_us`` and pack its HIL_SENSOR (PX4's field groups, each
+    all-or-nothing) into ``buf``, then, if ``ground_truth``, HIL_STATE_QUATERNION behind it:
+    (bytes written, next deviate index)."""
+    iz, sampled = sample_suite(t_us, x, out, suite, z, iz)
+    fields = mav.FIELDS_ACCEL | mav.FIELDS_GYRO
+    if sampled & SAMPLED_MAG:
+        fields |= mav.FIELDS_MAG
+    if sampled & SAMPLED_BARO:
+        fields |= mav.FIELDS_BARO
+    if sampled & SAMPLED_DIFF:
+        fields |= mav.FIELDS_DIFF_PRESSURE
+    m = suite[SU_MEAS:SU_MEAS + M_N]
+    n = mav.hil_sensor_into(buf, seq, system_id, component_id, t_us,
+                            m[M_ACCEL], m[M_ACCEL + 1], m[M_ACCEL + 2], m[M_GYRO], m[M_GYRO + 1], m[M_GYRO + 2],
+                            m[M_MAG], m[M_MAG + 1], m[M_MAG + 2], m[M_PRESSURE], m[M_DIFF_PRESSURE],
+                            m[M_TEMPERATURE], fields, 0)
+    if ground_truth:
+        lat, lon, alt = flat_earth_geodetic(home_lat_deg, home_lon_deg, suite[SU_HOME_ALT], x[0], x[1], x[2])
+        tas = out[S.OUT_AIRSPEED]
+        ias = tas * math.sqrt(out[S.OUT_RHO] / RHO0_KG_M3)
+        q0, w0, sf = S.I_Q0, S.I_W0, S.OUT_SF_B
+        n += mav.hil_state_quaternion_into(buf, n, seq + 1, system_id, component_id, t_us,
+                                           x[q0], x[q0 + 1], x[q0 + 2], x[q0 + 3], x[w0], x[w0 + 1], x[w0 + 2],
+                                           lat, lon, alt, x[S.I_V0], x[S.I_V0 + 1], x[S.I_V0 + 2], ias, tas,
+                                           out[sf], out[sf + 1], out[sf + 2])
+    return n, iz
+
+
+# the output map's one flat array: controls[16], then the idle commands, then rows of
+# (control index, actuator index, scale, offset, min, max)
+MAP_CONTROLS, MAP_IDLE = 0, 16
+
+
+def output_map(u_idle: np.ndarray, rows: list[tuple[int, int, float, float, float, float]]) -> np.ndarray:
+    """The flat array :func:`map_controls` reads (layout above)."""
+    return np.concatenate((np.zeros(16), u_idle, np.asarray(rows, dtype=float).ravel()))
+
+
+@jit_inline
+def map_controls(mode: int, u: np.ndarray, omap: np.ndarray) -> int:
+    """Vehicle commands from PX4's controls (``omap[0:16]``): ``u[a] = clip(offset + scale c[i],
+    min, max)`` for each row ``(i, a, scale, offset, min, max)`` while armed, the idle commands
+    while not; a message with a NaN or inf anywhere is ignored.  Returns a ``CONTROLS_*`` code."""
+    controls = omap[MAP_CONTROLS:MAP_CONTROLS + 16]
+    nu = u.size
+    chan = omap[MAP_IDLE + nu:].reshape((-1, 6))
+    total = 0.0
+    for i in range(16):
+        total += controls[i]
+    if not math.isfinite(total):
+        return CONTROLS_NOT_FINITE
+    if not mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+        u[:] = omap[MAP_IDLE:MAP_IDLE + nu]
+        return CONTROLS_DISARMED
+    for k in range(chan.shape[0]):
+        v = chan[k, 3] + chan[k, 2] * controls[int(chan[k, 0])]
+        u[int(chan[k, 1])] = min(max(v, chan[k, 4]), chan[k, 5])
+    return CONTROLS_APPLIED
+
+
+@jit
+def _map_controls(mode, u, omap):
+    return map_controls(mode, u, omap)
+
+
+@jit
+def _controls_datagram(rx, n, u, omap):
+    """A read ``rx[:n]`` holding exactly one HIL_ACTUATOR_CONTROLS: applied, (``CONTROLS_*``,
+    time_usec); anything else: (``NOT_ONE_ACTUATOR_FRAME``, 0), nothing applied."""
+    ok, t_reply, mode = mav.actuator_controls_datagram(rx, n, omap[MAP_CONTROLS:MAP_CONTROLS + 16])
+    if not ok:
+        return NOT_ONE_ACTUATOR_FRAME, 0
+    return map_controls(mode, u, omap), t_reply
+
+
+def warm_up_kernels(vehicle: Vehicle) -> None:
+    """Load (or, on a fresh machine, compile: about 12 s) the per-exchange kernels with the
+    argument types a run gives them, before any autopilot waits on them."""
+    x = vehicle.initial_state((0.0, 0.0, -10.0))
+    u = vehicle.command_vector({})
+    out = vehicle.outputs(0.0, x, u)
+    suite = SensorSuite((2e-5, 0.0, 4e-5), 0.0, 0.004, MAG_PERIOD_US, BARO_PERIOD_US, DIFF_PERIOD_US, None)
+    z = np.zeros(SUITE_DEVIATES)
+    buf = np.zeros(mav.TX_BYTES, np.uint8)
+    for ground_truth in (False, True):
+        _exchange_frames(0, x, out, suite.data, z, 0, buf, 0, 1, 1, 0.0, 0.0, ground_truth)
+    rx = np.zeros(mav.RX_BYTES, np.uint8)
+    reply = mav.Encoder().hil_actuator_controls(0, [0.0] * 16, 0)
+    rx[:len(reply)] = np.frombuffer(reply, np.uint8)
+    omap = output_map(u, [(0, 0, 1.0, 0.0, 0.0, 1.0)])
+    _controls_datagram(rx, len(reply), u, omap)
+    _map_controls(0, u, omap)
+    enc = mav.Encoder()
+    enc.hil_sensor(0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0, 0.0, 0)
+    enc.hil_gps(0, 0.0, 0.0, 0.0, 1.0, 1.0, (0.0,) * 3, 10)
+    Home(0.0, 0.0, 0.0).geodetic(0.0, 0.0, 0.0)
+    Gps(Home(0.0, 0.0, 0.0), 0.1, 0.0, 0.1, None)
 
 
 class _Every:
@@ -94,26 +214,26 @@ class Px4LockstepSource:
         self.exchange_us = US_PER_S // cfg.exchange_rate_hz
         self.wall_period_s = 0.0 if cfg.max_speed else self.exchange_us / US_PER_S / cfg.speed_factor
         self.home = Home(sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m)
-        stream = NormalStream(rng)
-
-        def on(sensor: str) -> NormalStream | None:
-            return stream if sensor in cfg.noise else None
-
+        self.stream = NormalStream(rng)
         dt = self.exchange_us / US_PER_S
-        self.imu = Imu(dt, on("imu"))
-        self.mag = Magnetometer(wmm_field_ned_T(sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m,
-                                                GPS_EPOCH_DECIMAL_YEAR), MAG_PERIOD_US / US_PER_S, on("mag"))
-        self.baro = Barometer(BARO_PERIOD_US / US_PER_S, on("baro"))
-        self.airspeed = Airspeed(DIFF_PERIOD_US / US_PER_S, on("airspeed"))
-        self.gps = Gps(self.home, GPS_PERIOD_US / US_PER_S, cfg.gps_delay_s, dt, on("gps"))
-        self.channels = [(c.index, c.actuator, c.scale, c.offset, vehicle.actuators[c.actuator].cmd_min,
-                          vehicle.actuators[c.actuator].cmd_max) for c in vehicle.control_map.channels]
+        field = wmm_field_ned_T(sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m, GPS_EPOCH_DECIMAL_YEAR)
+        self.suite = SensorSuite(field, sc.home_alt_msl_m, dt, MAG_PERIOD_US, BARO_PERIOD_US, DIFF_PERIOD_US,
+                                 self.stream, tuple(cfg.noise))
+        self.gps = Gps(self.home, GPS_PERIOD_US / US_PER_S, cfg.gps_delay_s, dt,
+                       self.stream if "gps" in cfg.noise else None)
         self.u_idle = vehicle.command_vector({})
         self.u = self.u_idle.copy()
-        self.transport = (TcpServer(cfg.host, cfg.port) if cfg.transport == "tcp"
-                          else UdpPeer(cfg.host, cfg.port))
+        self.omap = output_map(self.u_idle, [(c.index, c.actuator, c.scale, c.offset,
+                                              vehicle.actuators[c.actuator].cmd_min,
+                                              vehicle.actuators[c.actuator].cmd_max)
+                                             for c in vehicle.control_map.channels])
+        self.rx = np.zeros(mav.RX_BYTES, np.uint8)
+        self.rx_view = memoryview(self.rx)[:mav.RX_SCRATCH]
         self.enc = mav.Encoder()
         self.parser = mav.Parser()
+        warm_up_kernels(vehicle)    # before the socket opens: a fresh machine compiles for seconds
+        self.transport = (TcpServer(cfg.host, cfg.port) if cfg.transport == "tcp"
+                          else UdpPeer(cfg.host, cfg.port))
         self.lockstep = False
         self.wall_next = 0.0
         self.consecutive_timeouts = 0
@@ -121,9 +241,6 @@ class Px4LockstepSource:
         self.hil_state_interval_us = 0
         self.hil_state_next_us = 0
         self._reset_schedules()
-        self.last_mag = [0.0, 0.0, 0.0]
-        self.last_baro = (0.0, 0.0)
-        self.last_diff = 0.0
         self.counts = dict.fromkeys(("actuator_msgs", "lockstep_exchanges", "freewheel_exchanges",
                                      "lockstep_starts", "reply_timeouts", "bad_controls", "commands",
                                      "unhandled_msgs", "heartbeats_received", "stale_replies"), 0)
@@ -171,46 +288,35 @@ class Px4LockstepSource:
 
     # --- sensors ---------------------------------------------------------------------------
     def _reset_schedules(self) -> None:
-        self.mag_due, self.baro_due = _Every(MAG_PERIOD_US), _Every(BARO_PERIOD_US)
-        self.diff_due, self.gps_due = _Every(DIFF_PERIOD_US), _Every(GPS_PERIOD_US)
+        self.suite.reset_schedules()
+        self.gps_due = _Every(GPS_PERIOD_US)
         self.hb_due = _Every(HEARTBEAT_PERIOD_US, first_us=0)
 
     def _sensor_frames(self, t_us: int, x: np.ndarray) -> bytes:
         """HIL_SENSOR (+ HIL_GPS, HIL_STATE_QUATERNION, HEARTBEAT when due) for the state at ``t_us``."""
-        out = self.vehicle.outputs(t_us / US_PER_S, x, self.u).tolist()
-        xs = x.tolist()
-        q = xs[6:10]
-        pos, vel = xs[0:3], xs[3:6]
-        sf = out[S.OUT_SF_B:S.OUT_SF_B + 3]
-        accel, gyro = self.imu.sample(sf, xs[10:13])
-        fields = mav.FIELDS_ACCEL | mav.FIELDS_GYRO
-        if self.mag_due.due(t_us):
-            self.last_mag = self.mag.sample(q)
-            fields |= mav.FIELDS_MAG
-        if self.baro_due.due(t_us):
-            self.last_baro = self.baro.sample(self.home.alt_msl_m - pos[2])
-            fields |= mav.FIELDS_BARO
-        tas, rho = out[S.OUT_AIRSPEED], out[S.OUT_RHO]
-        if self.diff_due.due(t_us):
-            u_pitot = tas * math.cos(out[S.OUT_ALPHA]) * math.cos(out[S.OUT_BETA])  # body x, air-relative
-            self.last_diff = self.airspeed.sample(u_pitot, rho)
-            fields |= mav.FIELDS_DIFF_PRESSURE
-        frames = [self.enc.hil_sensor(t_us, accel, gyro, self.last_mag, self.last_baro[0], self.last_diff,
-                                      self.last_baro[1], fields)]
-        self.gps.record(t_us, pos, vel)
-        if self.gps_due.due(t_us):
+        out = self.vehicle.outputs(t_us / US_PER_S, x, self.u)
+        st, enc = self.stream, self.enc
+        st.ensure(SUITE_DEVIATES)
+        state = self.hil_state_interval_us and t_us >= self.hil_state_next_us
+        if state:
+            self.hil_state_next_us = max(self.hil_state_next_us + self.hil_state_interval_us, t_us)
+        n, st.i = _exchange_frames(t_us, x, out, self.suite.data, st.z, st.i, enc.buf, enc.seq, enc.system_id,
+                                   enc.component_id, self.home.lat_deg, self.home.lon_deg, bool(state))
+        enc.seq = (enc.seq + (2 if state else 1)) & 0xFF
+        frames = enc.buf[:n].tobytes()
+        self.gps.record(t_us, x[0:6].tolist())
+        gps = self.gps_due.due(t_us)
+        heartbeat = self.hb_due.due(t_us)
+        if not (gps or heartbeat):
+            return frames
+        if gps:
             fix = self.gps.sample()
             if fix is not None:
-                frames.append(self.enc.hil_gps(GPS_EPOCH_UNIX_US + fix.t_us, fix.lat_deg, fix.lon_deg, fix.alt_msl_m,
-                                               GPS_EPH_M, GPS_EPV_M, fix.vel_ned_m_s, GPS_SATELLITES))
-        if self.hil_state_interval_us and t_us >= self.hil_state_next_us:
-            self.hil_state_next_us = max(self.hil_state_next_us + self.hil_state_interval_us, t_us)
-            lat, lon, alt = self.home.geodetic(*pos)
-            ias = tas * math.sqrt(rho / RHO0_KG_M3)
-            frames.append(self.enc.hil_state_quaternion(t_us, q, xs[10:13], lat, lon, alt, vel, ias, tas, sf))
-        if self.hb_due.due(t_us):
-            frames.append(self.enc.heartbeat())
-        return b"".join(frames)
+                frames += enc.hil_gps(GPS_EPOCH_UNIX_US + fix.t_us, fix.lat_deg, fix.lon_deg, fix.alt_msl_m,
+                                      GPS_EPH_M, GPS_EPV_M, fix.vel_ned_m_s, GPS_SATELLITES)
+        if heartbeat:
+            frames += enc.heartbeat()
+        return frames
 
     # --- receiving -------------------------------------------------------------------------
     def _pump(self, timeout_s: float, t_us: int) -> bool:
@@ -222,17 +328,21 @@ class Px4LockstepSource:
         but it is not taken as this exchange's reply, so lockstep never slips behind. Any other
         stamp (0, or an autopilot's own clock) counts as the reply.
         """
-        data = self.transport.recv(timeout_s)
-        if not data:
+        n = self.transport.recv_into(self.rx_view, timeout_s)
+        if n <= 0:
             return False
+        if not self.parser.buf:     # the usual read in lockstep: one HIL_ACTUATOR_CONTROLS, compiled
+            status, t_reply = _controls_datagram(self.rx, n, self.u, self.omap)
+            if status != NOT_ONE_ACTUATOR_FRAME:
+                self.parser.frames += 1
+                return self._controls_received(status, t_reply, t_us)
         got = False
-        for f in self.parser.feed(data):
+        for f in self.parser.feed(self.rx_view[:n]):
             if f.msg_id == mav.MSG_HIL_ACTUATOR_CONTROLS:
-                t_reply = self._apply_controls(f.payload)
-                if t_reply > 0 and 0 < t_us - t_reply <= STALE_WINDOW_US and t_reply % self.exchange_us == 0:
-                    self.counts["stale_replies"] += 1
-                else:
-                    got = True
+                t_reply, controls, mode, _ = mav.decode_actuator_controls(f.payload)
+                self.omap[MAP_CONTROLS:MAP_CONTROLS + 16] = controls
+                status = _map_controls(mode, self.u, self.omap)
+                got = self._controls_received(status, t_reply, t_us) or got
             elif f.msg_id == mav.MSG_COMMAND_LONG:
                 self._command(f)
             elif f.msg_id == mav.MSG_HEARTBEAT:
@@ -241,20 +351,17 @@ class Px4LockstepSource:
                 self.counts["unhandled_msgs"] += 1
         return got
 
-    def _apply_controls(self, payload: bytes) -> int:
-        """Commands from one HIL_ACTUATOR_CONTROLS; returns its time_usec."""
+    def _controls_received(self, status: int, t_reply: int, t_us: int) -> bool:
+        """Count an applied (or refused) HIL_ACTUATOR_CONTROLS stamped ``t_reply``; True if it
+        answers the exchange at ``t_us`` (see :meth:`_pump`)."""
         self.counts["actuator_msgs"] += 1
-        t_reply, controls, mode, _ = mav.decode_actuator_controls(payload)
-        if not math.isfinite(sum(controls)):
+        if status == CONTROLS_NOT_FINITE:
             self.counts["bad_controls"] += 1
             self._warn("bad_controls", "HIL_ACTUATOR_CONTROLS with NaN/inf controls ignored (last commands kept)")
-        elif not mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
-            self.u[:] = self.u_idle
-        else:
-            u = self.u
-            for ci, ai, scale, offset, lo, hi in self.channels:
-                u[ai] = min(max(offset + scale * controls[ci], lo), hi)
-        return t_reply
+        if t_reply > 0 and 0 < t_us - t_reply <= STALE_WINDOW_US and t_reply % self.exchange_us == 0:
+            self.counts["stale_replies"] += 1
+            return False
+        return True
 
     def _command(self, f: mav.Frame) -> None:
         self.counts["commands"] += 1

@@ -206,8 +206,7 @@ def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
     columns, rows = corridor_table(vehicle, source)
     with open(out / "corridor.csv", "w", newline="\n") as f:
         f.write(",".join(columns) + "\n")
-        for r in rows:
-            f.write(",".join(f"{v:.10g}" for v in r) + "\n")
+        f.writelines(",".join(f"{v:.10g}" for v in r) + "\n" for r in rows)
 
 
 def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> RunResult:
@@ -235,20 +234,21 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
     exit_code, message = 0, "completed"
     alt = [-x[2], -x[2]]
     x0_ne = (float(x[0]), float(x[1]))
-    x_prev = np.empty_like(x)
     try:
         u = source.reset(0, x)
         log.write(row(0.0, x, u))
         # the compiled stepper itself, not the Python method around it (1.6 µs a call)
         step, params = type(vehicle).step_n_impl, vehicle.params
         period = source.period_steps
+        xs_prev = x.tolist()        # the last finite state, as a list: cheaper than an array copy
         while clock.step_index < n_total:
             n = min(chunk, n_total - clock.step_index)
-            np.copyto(x_prev, x)
             step(x, u, params, dt, n, clock.t_s)
-            # one reduction instead of an elementwise test: NaN and inf propagate into the sum
-            # (an overflowing sum of finite states only costs the full check below)
-            if not math.isfinite(x.sum()) and not np.isfinite(x).all():
+            xs = x.tolist()
+            # NaN and inf propagate into the sum (a sum overflowing from finite states only costs
+            # the full check); a third of the time of numpy's reductions on a short vector
+            if not math.isfinite(sum(xs)) and not np.isfinite(x).all():
+                x_prev = np.array(xs_prev)
                 k, bad = _first_bad_step(vehicle, x_prev, u, dt, n, clock.t_s)
                 clock.advance(k)
                 exit_code = 1
@@ -256,9 +256,10 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
                            + ", ".join(bad))
                 log.write(row(clock.t_s, x_prev, u))
                 break
+            xs_prev = xs
             clock.advance(n)
             k = clock.step_index
-            h = -float(x[2])
+            h = -xs[2]
             if h < alt[0]:
                 alt[0] = h
             elif h > alt[1]:

@@ -1,6 +1,6 @@
 """Sensor models for the autopilot bridge: SI units in, SI units out (FRD body, NED earth).
 
-Each sensor, sampled every ``dt`` seconds, adds white noise and a bias that follows a
+Each sensor channel, sampled every ``dt`` seconds, adds white noise and a bias that follows a
 first-order Gauss-Markov process, the model of PX4's Gazebo-classic plugins
 (``gazebo_imu_plugin.cpp``)::
 
@@ -8,9 +8,16 @@ first-order Gauss-Markov process, the model of PX4's Gazebo-classic plugins
     bias <- exp(-dt/tau) bias + rw sqrt(tau/2 (1 - exp(-2 dt/tau))) N(0, 1)
     measured = true + bias + sigma_d N(0, 1)
 
+so the bias has the steady-state standard deviation ``rw sqrt(tau/2)`` at any sample rate.
+
 All random numbers come from one ``numpy.random.Generator`` (the run's, seeded from the
-scenario seed) through :class:`NormalStream`, in a fixed order, so a run is reproducible.
-A sensor built with ``stream=None`` is noise-free.
+scenario seed) through :class:`NormalStream`, in a fixed order (IMU, magnetometer, barometer,
+airspeed, GPS; per channel the bias deviate, then the white one), so a run is reproducible.
+A sensor whose noise is off draws nothing.
+
+The IMU, magnetometer, barometer and airspeed sensors are sampled together, once per lockstep
+exchange, by one compiled function (:func:`sample_suite`, used through :class:`SensorSuite`):
+the bridge's exchange rate is bounded by the Python work per exchange, and this was half of it.
 """
 from __future__ import annotations
 
@@ -20,8 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vehicle_models import state as S
 from vehicle_models.atmosphere import isa
 from vehicle_models.frames import rot_n2b
+from vehicle_models.jit import jit, jit_inline
 
 # --- noise figures -------------------------------------------------------------------------
 # IMU: ADIS16448, the defaults of PX4's Gazebo-classic gazebo_imu_plugin.
@@ -62,65 +71,197 @@ _WGS84_A_M = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
 
 
+
+# --- the noise table -----------------------------------------------------------------------
+# one row per scalar channel; columns:
+PHI, GAIN, WHITE, BIAS, ON = range(5)   # exp(-dt/tau), bias deviate gain, white sigma, bias, 1 = noisy
+N_COLS = 5
+
+
+def noise_rows(dt: float, density, bias_rw, tau_s, n: int, on: bool) -> np.ndarray:
+    """Rows of the noise table for ``n`` channels sampled every ``dt`` s (module docstring).
+
+    ``density`` (unit/sqrt(Hz)), ``bias_rw`` (unit/s/sqrt(Hz)) and ``tau_s`` are per-channel
+    sequences or one value for all; ``on=False`` gives noise-free channels that draw nothing.
+    """
+    def per(v) -> np.ndarray:
+        return np.full(n, float(v)) if np.isscalar(v) else np.asarray(v, dtype=float)
+
+    rows = np.zeros((n, N_COLS))
+    tau = per(tau_s)
+    rows[:, PHI] = np.exp(-dt / tau)
+    rows[:, GAIN] = per(bias_rw) * np.sqrt(0.5 * tau * (1.0 - rows[:, PHI] ** 2))
+    rows[:, WHITE] = per(density) / math.sqrt(dt)
+    rows[:, ON] = 1.0 if on else 0.0
+    return rows
+
+
+@jit_inline
+def gauss_markov(noise: np.ndarray, row: int, n: int, v: np.ndarray, i0: int, z: np.ndarray, iz: int) -> int:
+    """Add noise rows ``row..row+n`` to ``v[i0:i0+n]`` in place, updating their biases; deviates
+    from ``z[iz:]``, two per channel (bias, then white).  Returns the next unused index of ``z``."""
+    if noise[row, ON] == 0.0:
+        return iz
+    for k in range(n):
+        r = row + k
+        b = noise[r, PHI] * noise[r, BIAS] + noise[r, GAIN] * z[iz]
+        noise[r, BIAS] = b
+        v[i0 + k] += b + noise[r, WHITE] * z[iz + 1]
+        iz += 2
+    return iz
+
+
+@jit
+def apply_noise(noise: np.ndarray, v: np.ndarray, z: np.ndarray, iz: int) -> int:
+    """:func:`gauss_markov` over all rows of ``noise`` and all of ``v`` (Python entry point)."""
+    return gauss_markov(noise, 0, noise.shape[0], v, 0, z, iz)
+
+
 class NormalStream:
-    """Standard normal deviates from one Generator, drawn in blocks, handed out in order."""
+    """Standard normal deviates from one Generator, drawn in blocks, handed out in order.
+
+    ``z[i:]`` are the deviates not yet used; a compiled consumer reads them from there and
+    returns the new ``i`` (:meth:`ensure` first guarantees it will not run out).
+    """
 
     def __init__(self, rng: np.random.Generator, block: int = 4096):
         self.rng, self.block = rng, block
-        self.buf: list[float] = []
+        self.z = np.empty(0)
         self.i = 0
 
-    def take(self, n: int) -> list[float]:
-        if self.i + n > len(self.buf):
-            self.buf = self.buf[self.i:] + self.rng.standard_normal(self.block).tolist()
+    def ensure(self, n: int) -> None:
+        if self.i + n > self.z.size:
+            self.z = np.concatenate((self.z[self.i:], self.rng.standard_normal(max(self.block, n))))
             self.i = 0
-        out = self.buf[self.i:self.i + n]
+
+    def take(self, n: int) -> np.ndarray:
+        self.ensure(n)
+        out = self.z[self.i:self.i + n]
         self.i += n
         return out
 
 
-class _Noise:
-    """White noise plus Gauss-Markov bias per axis, sampled every ``dt`` s (module docstring).
+# --- the per-exchange sensors ----------------------------------------------------------------
+# rows of the suite's noise table
+ROW_ACCEL, ROW_GYRO, ROW_MAG, ROW_BARO, ROW_DIFF, SUITE_ROWS = 0, 3, 6, 9, 10, 11
+SUITE_DEVIATES = 2 * SUITE_ROWS            # the most one sample_suite call draws
+# the measurement vector (SI): the last value of every sensor, held between its samples
+M_ACCEL, M_GYRO, M_MAG, M_PRESSURE, M_TEMPERATURE, M_DIFF_PRESSURE, M_N = 0, 3, 6, 9, 10, 11, 12
+# bits of what one call sampled (the IMU every call)
+SAMPLED_IMU, SAMPLED_MAG, SAMPLED_BARO, SAMPLED_DIFF = 1, 2, 4, 8
+# rows of the schedule: (period µs, next due µs) of the slower sensors
+SCHED_MAG, SCHED_BARO, SCHED_DIFF, SCHED_N = 0, 1, 2, 3
+# the suite's one flat float64 array (one argument to the compiled code instead of five):
+SU_FIELD = 0                              # 0..2  home WMM field, NED, tesla
+SU_HOME_ALT = 3                           # altitude MSL of the NED origin, m
+SU_MEAS = 4                               # M_N measurements
+SU_SCHED = SU_MEAS + M_N                  # SCHED_N x 2 (period, next), µs (exact below 2^53)
+SU_NOISE = SU_SCHED + 2 * SCHED_N         # SUITE_ROWS x N_COLS noise table
+SU_N = SU_NOISE + SUITE_ROWS * N_COLS
 
-    ``density``, ``bias_rw`` and ``tau_s`` are per-axis sequences (or one value for all ``n``).
+
+@jit_inline
+def _due(sched: np.ndarray, k: int, t_us: int) -> bool:
+    """Once per period of row ``k``, without drift; a late call never bursts to catch up."""
+    if t_us < sched[k, 1]:
+        return False
+    sched[k, 1] += sched[k, 0]
+    if sched[k, 1] <= t_us:
+        sched[k, 1] = t_us + sched[k, 0]
+    return True
+
+
+@jit_inline
+def sample_suite(t_us: int, x: np.ndarray, out: np.ndarray, suite: np.ndarray, z: np.ndarray, iz: int
+                 ) -> tuple[int, int]:
+    """Sample the IMU and whichever of magnetometer, barometer and airspeed are due at ``t_us``
+    into the suite's measurements (``SU_*``, ``M_*`` layouts); returns (next deviate index,
+    ``SAMPLED_*`` bits).
+
+    * accelerometer: the specific force at the IMU, ``out[OUT_SF_B]``, m/s^2 FRD;
+      gyroscope: ``w_B``, rad/s;
+    * magnetometer: the home WMM field ``B_N`` rotated into the body, ``R(q_NB)^T B_N``, tesla;
+    * barometer: ISA static pressure (Pa) and temperature (K) at ``home_alt - down``;
+    * airspeed: pitot-static differential pressure along body x, ``0.5 rho u |u|`` (Pa, signed),
+      ``u = V cos(alpha) cos(beta)`` the air-relative velocity's body-x component.
+    """
+    meas = suite[SU_MEAS:SU_MEAS + M_N]
+    sched = suite[SU_SCHED:SU_NOISE].reshape((SCHED_N, 2))
+    noise = suite[SU_NOISE:SU_N].reshape((SUITE_ROWS, N_COLS))
+    for k in range(3):
+        meas[M_ACCEL + k] = out[S.OUT_SF_B + k]
+        meas[M_GYRO + k] = x[S.I_W0 + k]
+    iz = gauss_markov(noise, ROW_ACCEL, 6, meas, M_ACCEL, z, iz)
+    sampled = SAMPLED_IMU
+    if _due(sched, SCHED_MAG, t_us):
+        m0, m1, m2 = rot_n2b(x[S.I_Q0], x[S.I_Q0 + 1], x[S.I_Q0 + 2], x[S.I_Q0 + 3],
+                             suite[SU_FIELD], suite[SU_FIELD + 1], suite[SU_FIELD + 2])
+        meas[M_MAG], meas[M_MAG + 1], meas[M_MAG + 2] = m0, m1, m2
+        iz = gauss_markov(noise, ROW_MAG, 3, meas, M_MAG, z, iz)
+        sampled |= SAMPLED_MAG
+    if _due(sched, SCHED_BARO, t_us):
+        t_k, p_pa, _ = isa(suite[SU_HOME_ALT] - x[S.I_P0 + 2])
+        meas[M_PRESSURE], meas[M_TEMPERATURE] = p_pa, t_k
+        iz = gauss_markov(noise, ROW_BARO, 1, meas, M_PRESSURE, z, iz)
+        sampled |= SAMPLED_BARO
+    if _due(sched, SCHED_DIFF, t_us):
+        u = out[S.OUT_AIRSPEED] * math.cos(out[S.OUT_ALPHA]) * math.cos(out[S.OUT_BETA])
+        meas[M_DIFF_PRESSURE] = 0.5 * out[S.OUT_RHO] * u * abs(u)
+        iz = gauss_markov(noise, ROW_DIFF, 1, meas, M_DIFF_PRESSURE, z, iz)
+        sampled |= SAMPLED_DIFF
+    return iz, sampled
+
+
+@jit
+def _sample_suite(t_us, x, out, suite, z, iz):
+    return sample_suite(t_us, x, out, suite, z, iz)
+
+
+class SensorSuite:
+    """IMU every exchange; magnetometer, barometer and airspeed at their own periods.
+
+    ``noise_on`` names the sensors with noise ("imu", "mag", "baro", "airspeed"); ``stream`` may be
+    None when none has.  ``data`` is the flat array the compiled code works on (``SU_*``);
+    ``meas``, ``sched`` and ``noise`` are views of it.  After :meth:`sample`, ``meas`` holds the
+    latest value of every sensor.
     """
 
-    def __init__(self, stream: NormalStream, dt: float, density, bias_rw, tau_s, n: int = 3):
-        def per_axis(v) -> list[float]:
-            return [float(v)] * n if isinstance(v, (int, float)) else [float(e) for e in v]
+    def __init__(self, field_ned_T: tuple[float, float, float], home_alt_msl_m: float, imu_dt_s: float,
+                 mag_period_us: int, baro_period_us: int, diff_period_us: int,
+                 stream: NormalStream | None, noise_on: tuple[str, ...] = ()):
+        if stream is None and noise_on:
+            raise ValueError("noisy sensors need a NormalStream")
+        self.data = np.zeros(SU_N)
+        self.data[SU_FIELD:SU_FIELD + 3] = field_ned_T
+        self.data[SU_HOME_ALT] = home_alt_msl_m
+        self.meas = self.data[SU_MEAS:SU_MEAS + M_N]
+        self.sched = self.data[SU_SCHED:SU_NOISE].reshape(SCHED_N, 2)
+        self.noise = self.data[SU_NOISE:SU_N].reshape(SUITE_ROWS, N_COLS)
+        periods = (mag_period_us, baro_period_us, diff_period_us)
+        self.sched[:, 0] = self.sched[:, 1] = periods
+        mag_dt, baro_dt, diff_dt = (p * 1e-6 for p in periods)
+        imu = "imu" in noise_on
+        self.noise[:] = np.vstack([
+            noise_rows(imu_dt_s, ACCEL_NOISE_DENSITY, ACCEL_BIAS_RW, ACCEL_BIAS_TAU_S, 3, imu),
+            noise_rows(imu_dt_s, GYRO_NOISE_DENSITY, GYRO_BIAS_RW, GYRO_BIAS_TAU_S, 3, imu),
+            noise_rows(mag_dt, MAG_NOISE_DENSITY, MAG_BIAS_RW, MAG_BIAS_TAU_S, 3, "mag" in noise_on),
+            noise_rows(baro_dt, BARO_NOISE_DENSITY, BARO_BIAS_RW, BARO_BIAS_TAU_S, 1, "baro" in noise_on),
+            noise_rows(diff_dt, DIFF_NOISE_DENSITY, DIFF_BIAS_RW, DIFF_BIAS_TAU_S, 1, "airspeed" in noise_on)])
+        self.stream = stream
+        self._no_deviates = np.zeros(0)
 
-        self.stream, self.n = stream, n
-        self.phi = [math.exp(-dt / tau) for tau in per_axis(tau_s)]
-        self.bias_gain = [rw * math.sqrt(0.5 * tau * (1.0 - phi * phi))
-                          for rw, tau, phi in zip(per_axis(bias_rw), per_axis(tau_s), self.phi)]
-        self.white = [d / math.sqrt(dt) for d in per_axis(density)]
-        self.bias = [0.0] * n
+    def reset_schedules(self) -> None:
+        """Slower sensors due again one period from time 0 (a new autopilot connection)."""
+        self.sched[:, 1] = self.sched[:, 0]
 
-    def apply(self, values) -> list[float]:
-        z = self.stream.take(2 * self.n)
-        # bias first (even deviates), then value + bias + white noise (odd deviates): the same
-        # draws in the same order as a per-axis loop, in two comprehensions (a third faster)
-        self.bias = b = [p * bk + g * zk for p, bk, g, zk in zip(self.phi, self.bias, self.bias_gain, z[0::2])]
-        return [v + bk + w * zk for v, bk, w, zk in zip(values, b, self.white, z[1::2])]
-
-
-def _noise(stream: NormalStream | None, *args, **kw) -> _Noise | None:
-    return None if stream is None else _Noise(stream, *args, **kw)
-
-
-class Imu:
-    """Accelerometer (specific force, m/s^2) and gyroscope (rad/s), body FRD, every ``dt`` s."""
-
-    def __init__(self, dt: float, stream: NormalStream | None):
-        self.noise = _noise(stream, dt, (ACCEL_NOISE_DENSITY,) * 3 + (GYRO_NOISE_DENSITY,) * 3,
-                            (ACCEL_BIAS_RW,) * 3 + (GYRO_BIAS_RW,) * 3,
-                            (ACCEL_BIAS_TAU_S,) * 3 + (GYRO_BIAS_TAU_S,) * 3, n=6)
-
-    def sample(self, specific_force_B, rates_B) -> tuple[list[float], list[float]]:
-        if self.noise is None:
-            return list(specific_force_B), list(rates_B)
-        m = self.noise.apply([*specific_force_B, *rates_B])
-        return m[0:3], m[3:6]
+    def sample(self, t_us: int, x: np.ndarray, out: np.ndarray) -> int:
+        """Sample at ``t_us`` from the state ``x`` and the vehicle outputs ``out``; ``SAMPLED_*`` bits."""
+        st = self.stream
+        if st is None:
+            return _sample_suite(t_us, x, out, self.data, self._no_deviates, 0)[1]
+        st.ensure(SUITE_DEVIATES)
+        st.i, sampled = _sample_suite(t_us, x, out, self.data, st.z, st.i)
+        return sampled
 
 
 def wmm_field_ned_T(lat_deg: float, lon_deg: float, alt_msl_m: float, decimal_year: float) -> tuple[float, float, float]:
@@ -132,40 +273,18 @@ def wmm_field_ned_T(lat_deg: float, lon_deg: float, alt_msl_m: float, decimal_ye
     return r.x * 1e-9, r.y * 1e-9, r.z * 1e-9
 
 
-class Magnetometer:
-    """Body-frame magnetic field, tesla: the home WMM field rotated by the attitude, every ``dt`` s."""
-
-    def __init__(self, field_ned_T: tuple[float, float, float], dt: float, stream: NormalStream | None):
-        self.field = field_ned_T
-        self.noise = _noise(stream, dt, MAG_NOISE_DENSITY, MAG_BIAS_RW, MAG_BIAS_TAU_S)
-
-    def sample(self, q_NB) -> list[float]:
-        m = list(rot_n2b(*q_NB, *self.field))
-        return m if self.noise is None else self.noise.apply(m)
-
-
-class Barometer:
-    """ISA static pressure (Pa) and temperature (K) at the vehicle's altitude MSL, every ``dt`` s."""
-
-    def __init__(self, dt: float, stream: NormalStream | None):
-        self.noise = _noise(stream, dt, BARO_NOISE_DENSITY, BARO_BIAS_RW, BARO_BIAS_TAU_S, n=1)
-
-    def sample(self, alt_msl_m: float) -> tuple[float, float]:
-        t_k, p_pa, _ = isa(alt_msl_m)
-        if self.noise is not None:
-            p_pa = self.noise.apply((p_pa,))[0]
-        return p_pa, t_k
-
-
-class Airspeed:
-    """Pitot-static differential pressure along the pitot axis, Pa: 0.5 rho u |u| (signed)."""
-
-    def __init__(self, dt: float, stream: NormalStream | None):
-        self.noise = _noise(stream, dt, DIFF_NOISE_DENSITY, DIFF_BIAS_RW, DIFF_BIAS_TAU_S, n=1)
-
-    def sample(self, u_axis_m_s: float, rho_kg_m3: float) -> float:
-        q = 0.5 * rho_kg_m3 * u_axis_m_s * abs(u_axis_m_s)
-        return q if self.noise is None else self.noise.apply((q,))[0]
+@jit_inline
+def flat_earth_geodetic(lat0_deg: float, lon0_deg: float, alt0_msl_m: float, north_m: float, east_m: float,
+                        down_m: float) -> tuple[float, float, float]:
+    """Flat-earth (tangent plane) NED about a home -> (lat deg, lon deg, alt m MSL), with the
+    WGS-84 meridian and normal radii of curvature at the home latitude."""
+    s = math.sin(math.radians(lat0_deg))
+    d = 1.0 - _WGS84_E2 * s * s
+    r_meridian = _WGS84_A_M * (1.0 - _WGS84_E2) / d ** 1.5
+    r_normal = _WGS84_A_M / math.sqrt(d)
+    lat = lat0_deg + math.degrees(north_m / r_meridian)
+    lon = lon0_deg + math.degrees(east_m / (r_normal * math.cos(math.radians(lat0_deg))))
+    return lat, lon, alt0_msl_m - down_m
 
 
 @dataclass(frozen=True)
@@ -176,14 +295,8 @@ class Home:
     alt_msl_m: float
 
     def geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
-        """Flat-earth (tangent plane) NED -> (lat deg, lon deg, alt m MSL), WGS-84 radii at home."""
-        s = math.sin(math.radians(self.lat_deg))
-        d = 1.0 - _WGS84_E2 * s * s
-        r_meridian = _WGS84_A_M * (1.0 - _WGS84_E2) / d ** 1.5
-        r_normal = _WGS84_A_M / math.sqrt(d)
-        lat = self.lat_deg + math.degrees(north_m / r_meridian)
-        lon = self.lon_deg + math.degrees(east_m / (r_normal * math.cos(math.radians(self.lat_deg))))
-        return lat, lon, self.alt_msl_m - down_m
+        """NED -> (lat deg, lon deg, alt m MSL): :func:`flat_earth_geodetic` about this home."""
+        return flat_earth_geodetic(self.lat_deg, self.lon_deg, self.alt_msl_m, north_m, east_m, down_m)
 
 
 @dataclass(frozen=True)
@@ -197,25 +310,35 @@ class GpsFix:
 
 
 class Gps:
-    """GPS receiver: truth recorded every exchange, a fix every ``dt`` s measured ``delay`` earlier."""
+    """GPS receiver: truth recorded every exchange, a fix every ``dt`` s measured ``delay`` earlier.
+
+    The fix's position wanders with a Gauss-Markov bias and white noise; its velocity has white
+    noise only (``GPS_*`` figures above).
+    """
 
     def __init__(self, home: Home, dt: float, delay_s: float, exchange_period_s: float,
                  stream: NormalStream | None):
         self.home = home
         self.history: deque = deque(maxlen=round(delay_s / exchange_period_s) + 1)
-        self.pos_noise = _noise(stream, dt, GPS_POS_NOISE_DENSITY, GPS_BIAS_RW, GPS_BIAS_TAU_S)
-        self.vel_noise = _noise(stream, dt, GPS_VEL_NOISE_DENSITY, (0.0, 0.0, 0.0), GPS_BIAS_TAU_S)
+        on = stream is not None
+        self.stream = stream
+        self.noise = np.vstack([noise_rows(dt, GPS_POS_NOISE_DENSITY, GPS_BIAS_RW, GPS_BIAS_TAU_S, 3, on),
+                                noise_rows(dt, GPS_VEL_NOISE_DENSITY, 0.0, GPS_BIAS_TAU_S, 3, on)])
 
-    def record(self, t_us: int, pos_ned, vel_ned) -> None:
-        self.history.append((t_us, pos_ned, vel_ned))
+    def record(self, t_us: int, pos_vel_ned: list[float]) -> None:
+        """The true position (m) and velocity (m/s), NED, at ``t_us``: six numbers."""
+        self.history.append((t_us, pos_vel_ned))
 
     def sample(self) -> GpsFix | None:
         """The fix measured one delay ago (None until that much time has been recorded)."""
         if len(self.history) < self.history.maxlen:
             return None
-        t_us, pos, vel = self.history[0]
-        if self.pos_noise is not None:
-            pos = self.pos_noise.apply(pos)
-            vel = self.vel_noise.apply(vel)
-        lat, lon, alt = self.home.geodetic(*pos)
-        return GpsFix(t_us, lat, lon, alt, (vel[0], vel[1], vel[2]))
+        t_us, pv = self.history[0]
+        if self.stream is not None:
+            v = np.array(pv, dtype=float)
+            st = self.stream
+            st.ensure(2 * v.size)
+            st.i = apply_noise(self.noise, v, st.z, st.i)
+            pv = v.tolist()
+        lat, lon, alt = self.home.geodetic(pv[0], pv[1], pv[2])
+        return GpsFix(t_us, lat, lon, alt, (pv[3], pv[4], pv[5]))

@@ -16,7 +16,6 @@ import socket
 import time
 
 SPIN_S = 300e-6      # busy-poll before sleeping in select (see _spin)
-_RECV_BYTES = 1 << 16
 
 
 class TransportError(OSError):
@@ -86,26 +85,28 @@ class TcpServer:
                 self._drop()
                 return
 
-    def recv(self, timeout_s: float) -> bytes | None:
-        """Bytes that arrive within ``timeout_s`` (None: nothing yet; b"": the peer went away)."""
+    def recv_into(self, buf, timeout_s: float) -> int:
+        """Bytes that arrive within ``timeout_s``, into ``buf``: their count, 0 if none came, -1 if
+        the peer went away (it is dropped)."""
         if self.conn is None:
-            return b""
+            return -1
         try:
-            data = _spin(self.conn.recv, timeout_s)
+            n = _spin(self.conn.recv_into, buf, timeout_s)
         except BlockingIOError:
             if timeout_s <= 0.0 or not select.select([self.conn], [], [], timeout_s)[0]:
-                return None
+                return 0
             try:
-                data = self.conn.recv(_RECV_BYTES)
+                n = self.conn.recv_into(buf)
             except BlockingIOError:
-                return None
+                return 0
             except OSError:
-                data = b""
+                n = 0
         except OSError:
-            data = b""
-        if not data:
+            n = 0
+        if n == 0:
             self._drop()
-        return data
+            return -1
+        return n
 
     def _drop(self) -> None:
         if self.conn is not None:
@@ -121,7 +122,8 @@ class TcpServer:
 
 
 class UdpPeer:
-    """UDP socket sending to PX4's ``simulator_mavlink -u`` port and receiving its replies."""
+    """UDP socket sending to PX4's ``simulator_mavlink -u`` port and receiving its replies (and
+    nobody else's)."""
 
     kind = "udp"
 
@@ -131,6 +133,9 @@ class UdpPeer:
             self.remote = (socket.gethostbyname(host), port)
             # a loopback peer needs no socket open to the network
             self.sock.bind(("127.0.0.1" if self.remote[0].startswith("127.") else "0.0.0.0", 0))
+            # connected: the kernel delivers only PX4's datagrams (PX4 replies from the port it
+            # bound, the one we send to) and drops anyone else's
+            self.sock.connect(self.remote)
         except OSError as e:
             self.sock.close()
             raise TransportError(e.errno, f"cannot use UDP {host}:{port}: {e.strerror or e}") from None
@@ -145,39 +150,40 @@ class UdpPeer:
 
     def send(self, data: bytes) -> None:
         try:
-            self.sock.sendto(data, self.remote)
+            self.sock.send(data)
         except (BlockingIOError, ConnectionRefusedError):
             pass    # PX4 not bound yet (ICMP port unreachable) or buffer full: a lost datagram
 
-    def recv(self, timeout_s: float) -> bytes | None:
-        """One datagram within ``timeout_s`` (None: nothing)."""
+    def recv_into(self, buf, timeout_s: float) -> int:
+        """One datagram within ``timeout_s``, into ``buf``: its length (0: nothing came)."""
         try:
-            return _spin(self.sock.recvfrom, timeout_s)[0]
+            return _spin(self.sock.recv_into, buf, timeout_s)
         except (BlockingIOError, ConnectionRefusedError):
             pass
         if timeout_s <= 0.0 or not select.select([self.sock], [], [], timeout_s)[0]:
-            return None
+            return 0
         try:
-            return self.sock.recvfrom(_RECV_BYTES)[0]
+            return self.sock.recv_into(buf)
         except (BlockingIOError, ConnectionRefusedError):
-            return None
+            return 0
 
     def close(self) -> None:
         self.sock.close()
 
 
-def _spin(recv, timeout_s: float):
-    """``recv(_RECV_BYTES)`` retried for up to ``SPIN_S`` before the caller sleeps in ``select``.
+def _spin(recv_into, buf, timeout_s: float) -> int:
+    """``recv_into(buf)`` retried for up to ``SPIN_S`` before the caller sleeps in ``select``.
 
     A lockstep reply usually arrives within tens of microseconds; putting the process to sleep
     and waking it costs about as much again, so a short bounded poll first raised the TCP
-    exchange rate from 26x to over 30x real time (bench/bench_bridge.py).  Raises
+    exchange rate from 26x to 29-30x real time (bench/bench_bridge.py, before the exchange was
+    compiled).  Raises
     BlockingIOError when nothing came.
     """
     end = time.perf_counter() + min(SPIN_S, max(timeout_s, 0.0))
     while True:
         try:
-            return recv(_RECV_BYTES)
+            return recv_into(buf)
         except BlockingIOError:
             if time.perf_counter() >= end:
                 raise

@@ -35,12 +35,14 @@ DEADLINE_S = 20.0          # no single test waits longer than this for anything
 
 @pytest.fixture(scope="module", autouse=True)
 def compiled_physics():
-    """Compile (or load) the tailsitter's jitted physics before any test starts a clock: on a
-    fresh machine the first compile takes longer than the peers' deadlines."""
+    """Compile (or load) the tailsitter's jitted physics and the bridge's kernels before any test
+    starts a clock: on a fresh machine the first compile takes longer than the peers' deadlines."""
+    from sitl.px4_source import warm_up_kernels
     from sitl.runner import warm_up
     from vehicle_models.tailsitter import Tailsitter
     v = Tailsitter()
     warm_up(v, v.initial_state((0.0, 0.0, -10.0)))
+    warm_up_kernels(v)
 
 
 def free_tcp_port() -> int:
@@ -97,8 +99,12 @@ class Peer:
         self.send(self.mav.heartbeat_encode(2, 12, 0, 0, 0))
         self.send(self.mav.command_long_encode(0, 0, 511, 0, 115, 4000, 0, 0, 0, 0, 0))
 
-    def controls(self, time_usec: int, controls, armed: bool = True) -> None:
-        self.send(self.mav.hil_actuator_controls_encode(time_usec, list(controls), 1 | (128 if armed else 0), 1))
+    def controls(self, time_usec: int, controls, armed: bool = True, with_heartbeat: bool = False) -> None:
+        """HIL_ACTUATOR_CONTROLS; ``with_heartbeat``: behind a HEARTBEAT in the same write, so the
+        bridge reads two frames at once (its general parser, not the one-frame fast path)."""
+        msg = self.mav.hil_actuator_controls_encode(time_usec, list(controls), 1 | (128 if armed else 0), 1)
+        hb = self.mav.heartbeat_encode(2, 12, 0, 0, 0).pack(self.mav) if with_heartbeat else b""
+        self.send_raw(hb + msg.pack(self.mav))
 
     def recv(self, timeout_s: float) -> list | None:
         """Messages from one read (None: the bridge closed the link)."""
@@ -209,6 +215,12 @@ def test_frames_decode_in_pymavlink_and_back():
     assert g.vel == 224 and g.cog == round((math.degrees(math.atan2(-2, 1)) % 360) * 100) and g.fix_type == 3
     assert q.zacc == -1000 and q.alt == 488000 and q.attitude_quaternion[0] == 1.0
     assert mav.Parser().feed(data)[-1].msg_id == mav.MSG_COMMAND_ACK
+    # integer fields saturate instead of wrapping, and NaN becomes 0
+    big = m.parse_buffer(enc.hil_state_quaternion(8000, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 95.0, -200.0, 3e6,
+                                                  (400.0, -400.0, math.nan), 700.0, math.nan, (1e3, -1e3, 0.0)))[0]
+    assert (big.lat, big.lon, big.alt) == (900000000, -1800000000, 2**31 - 1)
+    assert (big.vx, big.vy, big.vz, big.ind_airspeed, big.true_airspeed) == (32767, -32768, 0, 65535, 0)
+    assert (big.xacc, big.yacc, big.zacc) == (32767, -32768, 0)
 
     p = mav.Parser()
     out = m.hil_actuator_controls_encode(123, [0.5] + [0.0] * 15, 129, 1).pack(m)   # v2: zeros truncated
@@ -321,15 +333,95 @@ def test_sensors_at_rest_on_the_tail(tmp_path):
 
 
 def test_level_tiltwing_accelerometer_reads_minus_g():
-    from sitl.sensors import Imu
+    from sitl.sensors import M_ACCEL, M_GYRO, SensorSuite
     from vehicle_models import load_vehicle
-    from vehicle_models import state as S
 
     v = load_vehicle("tiltwing")
     x = v.initial_state((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), on_ground=True)
     out = v.outputs(0.0, x, v.command_vector({}))
-    accel, gyro = Imu(0.004, None).sample(out[S.OUT_SF_B:S.OUT_SF_B + 3].tolist(), x[S.RATE].tolist())
-    assert accel == pytest.approx([0.0, 0.0, -9.80665], abs=0.02) and gyro == [0.0, 0.0, 0.0]
+    suite = SensorSuite((2e-5, 0.0, 4e-5), 0.0, 0.004, 10_000, 20_000, 20_000, None)
+    suite.sample(4000, x, out)
+    assert suite.meas[M_ACCEL:M_ACCEL + 3] == pytest.approx([0.0, 0.0, -9.80665], abs=0.02)
+    assert np.abs(suite.meas[M_GYRO:M_GYRO + 3]).max() < 1e-9
+
+
+def test_sensor_noise_has_its_white_and_gauss_markov_statistics():
+    """The noise table's closed forms: white sigma = density/sqrt(dt); a bias started at 0 has,
+    after N samples, variance rw^2 tau/2 (1 - exp(-2 N dt/tau)); the draws come from the given
+    Generator only (same seed, same numbers)."""
+    from sitl.sensors import BIAS, NormalStream, apply_noise, noise_rows
+
+    dt, tau, rw, density, channels, steps = 0.01, 0.5, 0.2, 0.03, 4000, 60
+    table = noise_rows(dt, density, rw, tau, channels, on=True)
+    stream = NormalStream(np.random.default_rng(7))
+    v = np.zeros(channels)
+    for _ in range(steps):
+        v[:] = 0.0
+        stream.ensure(2 * channels)
+        stream.i = apply_noise(table, v, stream.z, stream.i)
+    bias = table[:, BIAS]
+    expected_bias_sd = rw * math.sqrt(tau / 2.0 * (1.0 - math.exp(-2.0 * steps * dt / tau)))
+    assert bias.std() == pytest.approx(expected_bias_sd, rel=0.05)       # 4000 samples: 2.2 % s.e.
+    assert (v - bias).std() == pytest.approx(density / math.sqrt(dt), rel=0.05)
+    again = noise_rows(dt, density, rw, tau, channels, on=True)
+    s2 = NormalStream(np.random.default_rng(7))
+    for _ in range(steps):
+        s2.ensure(2 * channels)
+        s2.i = apply_noise(again, np.zeros(channels), s2.z, s2.i)
+    assert np.array_equal(again, table)
+    off = noise_rows(dt, density, rw, tau, 3, on=False)
+    w = np.ones(3)
+    assert apply_noise(off, w, stream.z, 5) == 5 and np.array_equal(w, np.ones(3))   # off: no draws
+
+
+def test_compiled_checksum_and_actuator_fast_path_agree_with_the_parser():
+    """The compiled X.25 equals the C one; the compiled reader takes exactly one good
+    HIL_ACTUATOR_CONTROLS (truncated or signed) and refuses everything else to the Parser."""
+    from sitl.px4_source import (
+        CONTROLS_APPLIED,
+        CONTROLS_DISARMED,
+        NOT_ONE_ACTUATOR_FRAME,
+        _controls_datagram,
+        output_map,
+    )
+
+    rng = np.random.default_rng(3)
+    for n in (1, 7, 64, 255, 1000):
+        data = rng.integers(0, 256, n, dtype=np.uint8)
+        extra = int(rng.integers(0, 256))
+        assert mav.crc_x25_array(data, extra) == mav.x25_crc(data.tobytes(), extra)
+    m = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    controls = [0.5, -0.25, 0.0, 0.0, 0.75, -1.0] + [0.0] * 10
+    armed = m.hil_actuator_controls_encode(40_000, controls, 129, 1).pack(m)
+    disarmed = m.hil_actuator_controls_encode(42_000, controls, 0, 1).pack(m)     # zeros truncated
+    m.signing.secret_key, m.signing.sign_outgoing, m.signing.link_id = bytes(32), True, 1
+    signed = m.hil_actuator_controls_encode(44_000, controls, 129, 1).pack(m)
+    assert signed[2] & 1 and len(disarmed) < len(armed) == 12 + 81
+    # rows (control index, actuator, scale, offset, min, max): the tailsitter's layout
+    idle = np.array([0.0, 0.0, 0.1, 0.1])
+    omap = output_map(idle, [(0, 1, 1.0, 0.0, 0.0, 1.0), (1, 0, 1.0, 0.0, 0.0, 1.0),
+                             (4, 3, -1.0, 0.0, -1.0, 1.0), (5, 2, 1.0, 0.0, -1.0, 1.0)])
+    rx = np.zeros(mav.RX_BYTES, np.uint8)
+
+    def fast(frame: bytes, u: np.ndarray) -> tuple[int, int]:
+        rx[:len(frame)] = np.frombuffer(frame, np.uint8)
+        return _controls_datagram(rx, len(frame), u, omap)
+
+    for frame, t, expected in ((armed, 40_000, (CONTROLS_APPLIED, [0.0, 0.5, -1.0, -0.75])),   # clipped
+                               (disarmed, 42_000, (CONTROLS_DISARMED, idle.tolist())),
+                               (signed, 44_000, (CONTROLS_APPLIED, [0.0, 0.5, -1.0, -0.75]))):
+        u = np.full(4, 0.3)
+        status, t_reply = fast(frame, u)
+        assert (status, u.tolist()) == expected and t_reply == t
+        assert omap[:16].tolist() == pytest.approx(controls)
+        p = mav.Parser()
+        (f,) = p.feed(frame)
+        assert mav.decode_actuator_controls(f.payload)[0] == t and p.bad_crc == 0
+    corrupt = bytearray(disarmed)
+    corrupt[12] ^= 0x40
+    for refused in (bytes(corrupt), armed + armed, armed[:-1], b"\x00" + armed, mav.Encoder().heartbeat()):
+        u = np.full(4, 0.3)
+        assert fast(refused, u)[0] == NOT_ONE_ACTUATOR_FRAME and u.tolist() == [0.3] * 4
 
 
 # --- closed loop -------------------------------------------------------------------------------
@@ -376,7 +468,7 @@ class HoverPeer:
         return [min(max(v, -1.0), 1.0) for v in c]
 
 
-def fly_hover(tmp_path: Path, out: str, seed: int, duration_s: float = 3.0, **kw):
+def fly_hover(tmp_path: Path, out: str, seed: int, duration_s: float = 3.0, with_heartbeat: bool = False, **kw):
     alt0 = 10.0
     br = Bridge(tmp_path, out=out, seed=seed, duration_s=duration_s,
                 initial={"position_ned_m": [0.0, 0.0, -alt0], "euler_deg": [0.0, 90.0, 0.0],
@@ -390,7 +482,7 @@ def fly_hover(tmp_path: Path, out: str, seed: int, duration_s: float = 3.0, **kw
             if t == "HIL_STATE_QUATERNION":
                 ctl.state = m
             elif t == "HIL_SENSOR":
-                peer.controls(m.time_usec, ctl.command((m.xgyro, m.ygyro, m.zgyro)))
+                peer.controls(m.time_usec, ctl.command((m.xgyro, m.ygyro, m.zgyro)), with_heartbeat=with_heartbeat)
     finally:
         peer.close()
     res = br.join()
@@ -410,15 +502,21 @@ def test_closed_loop_hover_through_the_actuator_path(tmp_path):
 
 
 def test_same_seed_gives_byte_identical_log_with_noise(tmp_path):
+    """Same seed, same log; another seed, another log; and replies that reach the bridge's
+    general parser (each behind a HEARTBEAT) act exactly as the one-frame fast path."""
     # speed factor 0.5: freewheel waits one 8 ms exchange for the first reply, so lockstep starts
     # at the same exchange in every run
-    logs = []
-    for name, seed in (("a", 7), ("b", 7), ("c", 8)):
-        br, res = fly_hover(tmp_path, name, seed=seed, duration_s=0.6, speed_factor=0.5)
+    logs, stats = [], []
+    for name, seed, hb in (("a", 7, False), ("b", 7, False), ("c", 8, False), ("d", 7, True)):
+        br, res = fly_hover(tmp_path, name, seed=seed, duration_s=0.6, speed_factor=0.5, with_heartbeat=hb)
         assert res.summary["source"]["lockstep_start_exchange"] == 1
         logs.append((br.out / "log.csv").read_bytes())
+        stats.append(res.summary["source"])
     assert logs[0] == logs[1]
     assert logs[0] != logs[2]           # the noise reaches the loop
+    assert logs[3] == logs[0]
+    assert stats[3]["heartbeats_received"] >= stats[3]["actuator_msgs"] - 2 > 100
+    assert stats[0]["heartbeats_received"] == 1     # fly_hover's hello
 
 
 # --- robustness --------------------------------------------------------------------------------
