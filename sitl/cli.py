@@ -29,6 +29,8 @@ def _parser() -> argparse.ArgumentParser:
     pace.add_argument("--max-speed", action="store_true", help="no wall-clock pacing: as fast as PX4 answers")
     b.add_argument("--reply-timeout", type=float, help="wall s to wait for each HIL_ACTUATOR_CONTROLS (default 1)")
     b.add_argument("--max-timeouts", type=int, help="consecutive reply timeouts before the run fails (default 5)")
+    b.add_argument("--boot-timeout", type=float,
+                   help="wall s PX4 may take to send its first HIL_ACTUATOR_CONTROLS (default 60)")
     b.add_argument("--duration", type=float, default=86400.0, help="simulated seconds (default 86400; Ctrl-C stops)")
     b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     b.add_argument("--out", help="output directory (default: out/bridge-<vehicle>)")
@@ -127,6 +129,8 @@ def bridge_scenario(args: argparse.Namespace) -> dict:
         ctrl["reply_timeout_s"] = args.reply_timeout
     if args.max_timeouts is not None:
         ctrl["max_timeouts"] = args.max_timeouts
+    if args.boot_timeout is not None:
+        ctrl["boot_timeout_s"] = args.boot_timeout
     return {
         "vehicle": vehicle, "duration_s": args.duration, "seed": args.seed,
         # a tailsitter stands on its tail (pitch 90 deg); other vehicles stand level
@@ -143,7 +147,7 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
     if args.instance < 0:
         raise ConfigError("vtol-sitl bridge", "--instance", f"an integer >= 0, got {args.instance}")
     for name, v in (("--duration", args.duration), ("--speed-factor", args.speed_factor),
-                    ("--reply-timeout", args.reply_timeout)):
+                    ("--reply-timeout", args.reply_timeout), ("--boot-timeout", args.boot_timeout)):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise ConfigError("vtol-sitl bridge", name, f"a number > 0, got {v}")
     sc = parse_scenario(bridge_scenario(args), Path("vtol-sitl bridge"))

@@ -18,8 +18,9 @@ class ActuatorSource(Protocol):
     """Produces normalised actuator commands (vehicle actuator order).
 
     The runner calls ``reset`` once, then ``update`` every ``period_steps`` physics steps with
-    the simulation time and state, and ``close`` at the end whatever happened.  ``update`` may
-    raise :class:`SourceError` to stop the run (the log and summary are still written).
+    the simulation time and state, ``finish(t_us)`` (if the source has it) when the run has
+    completed, and ``close`` at the end whatever happened.  ``update`` and ``finish`` may raise
+    :class:`SourceError` to fail the run (the log and summary are still written).
     """
 
     #: update period in physics steps, or None for commands that never change

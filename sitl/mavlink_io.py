@@ -23,12 +23,16 @@ from __future__ import annotations
 import binascii
 import math
 import struct
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as _dialect
 
 from vehicle_models.jit import jit, jit_inline
+
+if sys.byteorder != "little":     # the compiled packers write native-endian views; MAVLink is little-endian
+    raise ImportError("vtol-sitl's MAVLink packers need a little-endian host (x86-64, arm64)")
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
@@ -47,6 +51,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_UNSUPPORTED = 3
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP = 1     # PX4 built with its lockstep scheduler
 
 # HIL_SENSOR fields_updated groups, each read all-or-nothing by PX4
 FIELDS_ACCEL = 0x7
@@ -215,24 +220,25 @@ def _hil_state_quaternion_frame(out, seq, system_id, component_id, time_us, qw, 
 
 
 @jit_inline
-def actuator_controls_datagram(data: np.ndarray, n: int, controls: np.ndarray) -> tuple[bool, int, int]:
+def actuator_controls_datagram(data: np.ndarray, n: int, controls: np.ndarray) -> tuple[bool, int, int, int]:
     """If ``data[:n]`` (a ``RX_BYTES`` buffer) is exactly one MAVLink 2 HIL_ACTUATOR_CONTROLS
-    frame with a good checksum: (True, time_usec, mode), ``controls[0:16]`` filled.  Otherwise
-    (False, 0, 0) and nothing read: the caller hands the bytes to :class:`Parser`."""
+    frame with a good checksum: (True, time_usec, mode, flags), ``controls[0:16]`` filled.
+    Otherwise (False, 0, 0, 0) and nothing read: the caller hands the bytes to :class:`Parser`."""
     scratch = data[RX_SCRATCH:]
     if n < 12 or data[0] != MAGIC_V2 or data[7] != MSG_HIL_ACTUATOR_CONTROLS or data[8] != 0 or data[9] != 0:
-        return False, 0, 0
+        return False, 0, 0, 0
     plen = data[1]
     if plen > _ACTUATOR_CONTROLS_LEN or n != 12 + plen + (_SIGNATURE_LEN if data[2] & _INCOMPAT_SIGNED else 0):
-        return False, 0, 0
+        return False, 0, 0, 0
     if crc_x25(data, 1, 10 + plen, _CRC_EXTRA_ACTUATOR_CONTROLS) != data[10 + plen] | (data[11 + plen] << 8):
-        return False, 0, 0
+        return False, 0, 0, 0
     for i in range(_ACTUATOR_CONTROLS_LEN):
         scratch[i] = data[10 + i] if i < plen else 0
     f = scratch[16:80].view(np.float32)
     for i in range(16):
         controls[i] = f[i]
-    return True, scratch[0:8].view(np.uint64)[0], scratch[80]
+    # int64 (PX4's µs fit) so that both returns have one type, not a float64 unification
+    return True, scratch[0:8].view(np.int64)[0], np.int64(scratch[80]), scratch[8:16].view(np.int64)[0]
 
 
 class Encoder:

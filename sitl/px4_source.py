@@ -154,11 +154,11 @@ def _map_controls(mode, u, omap):
 @jit
 def _controls_datagram(rx, n, u, omap):
     """A read ``rx[:n]`` holding exactly one HIL_ACTUATOR_CONTROLS: applied, (``CONTROLS_*``,
-    time_usec); anything else: (``NOT_ONE_ACTUATOR_FRAME``, 0), nothing applied."""
-    ok, t_reply, mode = mav.actuator_controls_datagram(rx, n, omap[MAP_CONTROLS:MAP_CONTROLS + 16])
+    time_usec, flags); anything else: (``NOT_ONE_ACTUATOR_FRAME``, 0, 0), nothing applied."""
+    ok, t_reply, mode, flags = mav.actuator_controls_datagram(rx, n, omap[MAP_CONTROLS:MAP_CONTROLS + 16])
     if not ok:
-        return NOT_ONE_ACTUATOR_FRAME, 0
-    return map_controls(mode, u, omap), t_reply
+        return NOT_ONE_ACTUATOR_FRAME, 0, 0
+    return map_controls(mode, u, omap), t_reply, flags
 
 
 def warm_up_kernels(vehicle: Vehicle) -> None:
@@ -181,8 +181,9 @@ def warm_up_kernels(vehicle: Vehicle) -> None:
     enc = mav.Encoder()
     enc.hil_sensor(0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0, 0.0, 0)
     enc.hil_gps(0, 0.0, 0.0, 0.0, 1.0, 1.0, (0.0,) * 3, 10)
-    Home(0.0, 0.0, 0.0).geodetic(0.0, 0.0, 0.0)
-    Gps(Home(0.0, 0.0, 0.0), 0.1, 0.0, 0.1, None)
+    gps = Gps(Home(0.0, 0.0, 0.0), 0.1, 0.0, 0.1, NormalStream(np.random.default_rng(0)))
+    gps.record(0, [0.0] * 6)
+    gps.sample()            # the GPS noise (apply_noise) and flat_earth_geodetic
 
 
 class _Every:
@@ -213,6 +214,9 @@ class Px4LockstepSource:
         self.period_steps = sc.physics_rate_hz // cfg.exchange_rate_hz
         self.exchange_us = US_PER_S // cfg.exchange_rate_hz
         self.wall_period_s = 0.0 if cfg.max_speed else self.exchange_us / US_PER_S / cfg.speed_factor
+        # freewheel (PX4 booting) is paced even at max speed: real time, so PX4 boots on a sane clock
+        self.freewheel_period_s = self.exchange_us / US_PER_S / (1.0 if cfg.max_speed else cfg.speed_factor)
+        self.freewheel_since = 0.0          # perf_counter when the current freewheel began
         self.home = Home(sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m)
         self.stream = NormalStream(rng)
         dt = self.exchange_us / US_PER_S
@@ -254,7 +258,7 @@ class Px4LockstepSource:
         if not self.transport.wait_connected(self.cfg.connect_timeout_s):
             raise SourceError(f"no autopilot connected to TCP {self._where()} within "
                               f"{self.cfg.connect_timeout_s:g} s (start PX4 with simulator_mavlink)")
-        self.wall_next = time.perf_counter()
+        self.wall_next = self.freewheel_since = time.perf_counter()
         return self.u
 
     def update(self, t_us: int, x: np.ndarray) -> np.ndarray:
@@ -332,17 +336,17 @@ class Px4LockstepSource:
         if n <= 0:
             return False
         if not self.parser.buf:     # the usual read in lockstep: one HIL_ACTUATOR_CONTROLS, compiled
-            status, t_reply = _controls_datagram(self.rx, n, self.u, self.omap)
+            status, t_reply, flags = _controls_datagram(self.rx, n, self.u, self.omap)
             if status != NOT_ONE_ACTUATOR_FRAME:
                 self.parser.frames += 1
-                return self._controls_received(status, t_reply, t_us)
+                return self._controls_received(status, t_reply, flags, t_us)
         got = False
         for f in self.parser.feed(self.rx_view[:n]):
             if f.msg_id == mav.MSG_HIL_ACTUATOR_CONTROLS:
-                t_reply, controls, mode, _ = mav.decode_actuator_controls(f.payload)
+                t_reply, controls, mode, flags = mav.decode_actuator_controls(f.payload)
                 self.omap[MAP_CONTROLS:MAP_CONTROLS + 16] = controls
                 status = _map_controls(mode, self.u, self.omap)
-                got = self._controls_received(status, t_reply, t_us) or got
+                got = self._controls_received(status, t_reply, flags, t_us) or got
             elif f.msg_id == mav.MSG_COMMAND_LONG:
                 self._command(f)
             elif f.msg_id == mav.MSG_HEARTBEAT:
@@ -351,10 +355,14 @@ class Px4LockstepSource:
                 self.counts["unhandled_msgs"] += 1
         return got
 
-    def _controls_received(self, status: int, t_reply: int, t_us: int) -> bool:
+    def _controls_received(self, status: int, t_reply: int, flags: int, t_us: int) -> bool:
         """Count an applied (or refused) HIL_ACTUATOR_CONTROLS stamped ``t_reply``; True if it
         answers the exchange at ``t_us`` (see :meth:`_pump`)."""
         self.counts["actuator_msgs"] += 1
+        if not flags & mav.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP and "no_lockstep" not in self.warnings:
+            self._warn("no_lockstep", "the autopilot reports no lockstep (HIL_ACTUATOR_CONTROLS flags bit 0 "
+                                      "clear: PX4 built without its lockstep scheduler); it runs on its own "
+                                      "clock, so runs are neither paced by the simulator nor reproducible")
         if status == CONTROLS_NOT_FINITE:
             self.counts["bad_controls"] += 1
             self._warn("bad_controls", "HIL_ACTUATOR_CONTROLS with NaN/inf controls ignored (last commands kept)")
@@ -397,10 +405,12 @@ class Px4LockstepSource:
                               f"keeping the last commands ({n}/{self.cfg.max_timeouts})")
 
     def _freewheel(self, t_us: int) -> None:
-        """Read what is there until this exchange's wall deadline; an actuator message starts lockstep."""
-        self.wall_next += self.wall_period_s
+        """Read what is there until this exchange's wall deadline; an actuator message starts
+        lockstep.  Fails after ``boot_timeout_s`` of freewheel without one."""
+        self.wall_next += self.freewheel_period_s
         while True:
-            remaining = self.wall_next - time.perf_counter()
+            now = time.perf_counter()
+            remaining = self.wall_next - now
             if self._pump(max(remaining, 0.0), 0):
                 self.lockstep = True
                 self.consecutive_timeouts = 0
@@ -409,9 +419,22 @@ class Px4LockstepSource:
                     self.lockstep_start_exchange = self.exchanges
                     self.lockstep_wall = [time.perf_counter()] * 2
                 return
+            if now - self.freewheel_since > self.cfg.boot_timeout_s:
+                raise SourceError(f"no HIL_ACTUATOR_CONTROLS from the autopilot within {self.cfg.boot_timeout_s:g} s "
+                                  f"of sending sensors ({self._freewheel_count()}); is PX4 running with a "
+                                  "simulator airframe whose outputs (PWM_MAIN_FUNC*) are configured?")
             if remaining <= 0.0 or not self.transport.connected:
                 self.wall_next = max(self.wall_next, time.perf_counter())
                 return
+
+    def _freewheel_count(self) -> str:
+        return f"{self.counts['freewheel_exchanges']} HIL_SENSOR sent at {self.transport.kind.upper()} {self._where()}"
+
+    def finish(self, t_us: int) -> None:
+        """At the end of a completed run: a run the autopilot never flew is a failed run."""
+        if not self.counts["lockstep_starts"]:
+            raise SourceError(f"the run ended before the autopilot sent any HIL_ACTUATOR_CONTROLS "
+                              f"({self._freewheel_count()}): nothing flew the vehicle")
 
     def _pace(self) -> None:
         if self.wall_period_s == 0.0:
@@ -435,7 +458,7 @@ class Px4LockstepSource:
         self.lockstep = False
         self.consecutive_timeouts = 0
         self.hil_state_interval_us = 0
-        self.wall_next = time.perf_counter()
+        self.wall_next = self.freewheel_since = time.perf_counter()
 
     def _warn(self, kind: str, msg: str) -> None:
         n = self.warnings.get(kind, 0) + 1

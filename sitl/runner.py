@@ -269,6 +269,9 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
                 bar.update(clock.t_s)
             if period is not None and k % period == 0:
                 u = source.update(clock.t_us, x)
+        finish = getattr(source, "finish", None)
+        if exit_code == 0 and finish is not None:
+            finish(clock.t_us)
     except SourceError as e:
         exit_code, message = 1, f"t = {clock.t_s:.6f} s (step {clock.step_index}): {e}"
     except KeyboardInterrupt:

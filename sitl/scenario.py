@@ -37,6 +37,7 @@ class ExternalConfig:
     reply_timeout_s: float = 1.0            # wall time to wait for one HIL_ACTUATOR_CONTROLS
     max_timeouts: int = 5                   # consecutive reply timeouts before the run fails
     connect_timeout_s: float = 60.0         # wall time to wait for PX4 to connect at the start
+    boot_timeout_s: float = 60.0            # wall time in freewheel before HIL_ACTUATOR_CONTROLS must come
     gps_delay_s: float = 0.12               # GPS measurement delay (Gazebo-classic: 120 ms)
     noise: tuple[str, ...] = SENSORS        # sensors with noise on
 
@@ -100,7 +101,8 @@ _INIT = {"position_ned_m", "euler_deg", "quaternion_wxyz", "velocity_ned_m_s", "
          "on_ground", "actuators", "from_trim"}
 _CTRL_OPEN = {"kind", "commands", "trim"}
 _CTRL_EXTERNAL = {"kind", "transport", "host", "port", "instance", "exchange_rate_hz", "speed_factor",
-                  "max_speed", "reply_timeout_s", "max_timeouts", "connect_timeout_s", "gps_delay_s", "noise"}
+                  "max_speed", "reply_timeout_s", "max_timeouts", "connect_timeout_s", "boot_timeout_s",
+                  "gps_delay_s", "noise"}
 _CTRL_BUILTIN = {"kind", "speed_m_s", "altitude_m", "heading_deg", "control_rate_hz"}
 _CRITERIA = {"max_altitude_error_m", "max_altitude_lost_m", "max_sideslip_deg", "paper_tolerance",
              "require_transition"}
@@ -342,6 +344,7 @@ def _external(ctrl: _Reader, physics_rate_hz: int) -> ExternalConfig:
         reply_timeout_s=ctrl.number("reply_timeout_s", 1.0, 0.0, 3600.0, strict_lo=True),
         max_timeouts=ctrl.integer("max_timeouts", 5, 1),
         connect_timeout_s=ctrl.number("connect_timeout_s", 60.0, 0.0, 86400.0, strict_lo=True),
+        boot_timeout_s=ctrl.number("boot_timeout_s", 60.0, 0.0, 86400.0, strict_lo=True),
         gps_delay_s=ctrl.number("gps_delay_s", 0.12, 0.0, 2.0),
         noise=tuple(k for k in SENSORS if noise_t.boolean(k, True)),
     )

@@ -30,6 +30,7 @@ import numpy as np
 from vehicle_models import state as S
 from vehicle_models.atmosphere import isa
 from vehicle_models.frames import rot_n2b
+from vehicle_models.integrator import clip
 from vehicle_models.jit import jit, jit_inline
 
 # --- noise figures -------------------------------------------------------------------------
@@ -40,6 +41,11 @@ GYRO_BIAS_TAU_S = 1000.0
 ACCEL_NOISE_DENSITY = 4.0e-3         # m/s^2/sqrt(Hz)
 ACCEL_BIAS_RW = 6.0e-3               # m/s^3/sqrt(Hz)
 ACCEL_BIAS_TAU_S = 300.0
+# IMU ranges: what PX4's simulated IMU 0 stores (SimulatorMavlink.cpp: accel FIFO int16 counts of
+# g/2048, +-16 g; gyro of 2000/32768 deg/s, +-2000 deg/s), where a real MEMS IMU saturates too;
+# a larger reading would wrap around in PX4's int16 FIFO, so it is clipped here.
+ACCEL_RANGE_M_S2 = 32767 * 9.80665 / 2048.0          # 15.9995 g
+GYRO_RANGE_RAD_S = 32767 * math.radians(2000.0 / 32768.0)   # 1999.94 deg/s
 # Magnetometer: gazebo_magnetometer_plugin defaults (0.4 mG/sqrt(Hz), 6.4 uG sqrt(Hz), 600 s).
 MAG_NOISE_DENSITY = 4.0e-8           # T/sqrt(Hz)
 MAG_BIAS_RW = 6.4e-10                # T/s/sqrt(Hz)
@@ -179,7 +185,8 @@ def sample_suite(t_us: int, x: np.ndarray, out: np.ndarray, suite: np.ndarray, z
     ``SAMPLED_*`` bits).
 
     * accelerometer: the specific force at the IMU, ``out[OUT_SF_B]``, m/s^2 FRD;
-      gyroscope: ``w_B``, rad/s;
+      gyroscope: ``w_B``, rad/s; both saturate at their range (``ACCEL_RANGE_M_S2``,
+      ``GYRO_RANGE_RAD_S``);
     * magnetometer: the home WMM field ``B_N`` rotated into the body, ``R(q_NB)^T B_N``, tesla;
     * barometer: ISA static pressure (Pa) and temperature (K) at ``home_alt - down``;
     * airspeed: pitot-static differential pressure along body x, ``0.5 rho u |u|`` (Pa, signed),
@@ -192,6 +199,9 @@ def sample_suite(t_us: int, x: np.ndarray, out: np.ndarray, suite: np.ndarray, z
         meas[M_ACCEL + k] = out[S.OUT_SF_B + k]
         meas[M_GYRO + k] = x[S.I_W0 + k]
     iz = gauss_markov(noise, ROW_ACCEL, 6, meas, M_ACCEL, z, iz)
+    for k in range(3):
+        meas[M_ACCEL + k] = clip(meas[M_ACCEL + k], -ACCEL_RANGE_M_S2, ACCEL_RANGE_M_S2)
+        meas[M_GYRO + k] = clip(meas[M_GYRO + k], -GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S)
     sampled = SAMPLED_IMU
     if _due(sched, SCHED_MAG, t_us):
         m0, m1, m2 = rot_n2b(x[S.I_Q0], x[S.I_Q0 + 1], x[S.I_Q0 + 2], x[S.I_Q0 + 3],

@@ -122,8 +122,7 @@ class TcpServer:
 
 
 class UdpPeer:
-    """UDP socket sending to PX4's ``simulator_mavlink -u`` port and receiving its replies (and
-    nobody else's)."""
+    """UDP socket sending to PX4's ``simulator_mavlink -u`` port and receiving its replies."""
 
     kind = "udp"
 
@@ -133,9 +132,8 @@ class UdpPeer:
             self.remote = (socket.gethostbyname(host), port)
             # a loopback peer needs no socket open to the network
             self.sock.bind(("127.0.0.1" if self.remote[0].startswith("127.") else "0.0.0.0", 0))
-            # connected: the kernel delivers only PX4's datagrams (PX4 replies from the port it
-            # bound, the one we send to) and drops anyone else's
-            self.sock.connect(self.remote)
+            # not connect()ed: PX4's socket is bound to INADDR_ANY, so its replies may come from
+            # another address than the one we send to (a hostname on 127.0.1.1, a multi-homed host)
         except OSError as e:
             self.sock.close()
             raise TransportError(e.errno, f"cannot use UDP {host}:{port}: {e.strerror or e}") from None
@@ -150,7 +148,7 @@ class UdpPeer:
 
     def send(self, data: bytes) -> None:
         try:
-            self.sock.send(data)
+            self.sock.sendto(data, self.remote)
         except (BlockingIOError, ConnectionRefusedError):
             pass    # PX4 not bound yet (ICMP port unreachable) or buffer full: a lost datagram
 

@@ -97,12 +97,14 @@ class Peer:
     def hello(self) -> None:
         """What PX4 sends on connect: a HEARTBEAT and SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION)."""
         self.send(self.mav.heartbeat_encode(2, 12, 0, 0, 0))
-        self.send(self.mav.command_long_encode(0, 0, 511, 0, 115, 4000, 0, 0, 0, 0, 0))
+        self.send(self.mav.command_long_encode(0, 0, 511, 0, 115, 5000, 0, 0, 0, 0, 0))   # as PX4: 200 Hz
 
-    def controls(self, time_usec: int, controls, armed: bool = True, with_heartbeat: bool = False) -> None:
-        """HIL_ACTUATOR_CONTROLS; ``with_heartbeat``: behind a HEARTBEAT in the same write, so the
-        bridge reads two frames at once (its general parser, not the one-frame fast path)."""
-        msg = self.mav.hil_actuator_controls_encode(time_usec, list(controls), 1 | (128 if armed else 0), 1)
+    def controls(self, time_usec: int, controls, armed: bool = True, with_heartbeat: bool = False,
+                 flags: int = 1) -> None:
+        """HIL_ACTUATOR_CONTROLS (``flags`` 1: lockstep, as PX4 built with it); ``with_heartbeat``:
+        behind a HEARTBEAT in the same write, so the bridge reads two frames at once (its general
+        parser, not the one-frame fast path)."""
+        msg = self.mav.hil_actuator_controls_encode(time_usec, list(controls), 1 | (128 if armed else 0), flags)
         hb = self.mav.heartbeat_encode(2, 12, 0, 0, 0).pack(self.mav) if with_heartbeat else b""
         self.send_raw(hb + msg.pack(self.mav))
 
@@ -272,7 +274,8 @@ def test_tcp_freewheel_then_lockstep_in_exact_steps(tmp_path):
     assert st["reply_timeouts"] == 0 and st["lockstep_exchanges"] + st["freewheel_exchanges"] == 250
     assert times[0] == 4000 and np.all(np.diff(times) == 4000) and len(times) == 250
     assert (511, 0) in acks and (400, 3) in acks and heartbeats >= 1     # 3: MAV_RESULT_UNSUPPORTED
-    assert states >= 200            # HIL_STATE_QUATERNION at the 4 ms interval PX4 asked for
+    # HIL_STATE_QUATERNION at the 5 ms interval PX4 asked for: 4 of every 5 exchanges of 4 ms
+    assert 195 <= states <= 200 and st["hil_state_interval_us"] == 5000
 
 
 def test_udp_simulator_sends_first_and_runs_lockstep(tmp_path):
@@ -286,6 +289,32 @@ def test_udp_simulator_sends_first_and_runs_lockstep(tmp_path):
     assert res.exit_code == 0, res.message
     st = res.summary["source"]
     assert st["transport"] == "udp" and st["lockstep_exchanges"] >= 100 and n >= 100
+
+
+def test_udp_takes_replies_from_another_source_address():
+    """PX4's UDP socket is bound to INADDR_ANY, so its replies may come from another address
+    than the one the simulator sends to (a hostname on 127.0.1.1, a multi-homed host)."""
+    from sitl.transport import UdpPeer
+
+    px4 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    link = None
+    try:
+        px4.bind(("127.0.0.1", 0))
+        other.bind(("127.0.0.1", 0))
+        link = UdpPeer("127.0.0.1", px4.getsockname()[1])
+        link.send(b"sensors")
+        px4.settimeout(2.0)
+        data, sim = px4.recvfrom(100)
+        other.sendto(b"reply", sim)                  # from another port than the one we sent to
+        buf = bytearray(100)
+        assert data == b"sensors" and link.recv_into(buf, 2.0) == 5 and buf[:5] == b"reply"
+        assert link.recv_into(buf, 0.01) == 0        # nothing more: no wait beyond the timeout
+    finally:
+        px4.close()
+        other.close()
+        if link is not None:
+            link.close()
 
 
 # --- sensors at rest ---------------------------------------------------------------------------
@@ -343,6 +372,26 @@ def test_level_tiltwing_accelerometer_reads_minus_g():
     suite.sample(4000, x, out)
     assert suite.meas[M_ACCEL:M_ACCEL + 3] == pytest.approx([0.0, 0.0, -9.80665], abs=0.02)
     assert np.abs(suite.meas[M_GYRO:M_GYRO + 3]).max() < 1e-9
+
+
+def test_imu_saturates_at_the_range_px4_can_store():
+    """+-16 g and +-2000 deg/s (PX4's simulated IMU 0 stores int16 counts: beyond, they wrap)."""
+    from sitl.sensors import ACCEL_RANGE_M_S2, GYRO_RANGE_RAD_S, M_ACCEL, M_GYRO, SensorSuite
+    from vehicle_models import state as S
+    from vehicle_models.tailsitter import Tailsitter
+
+    v = Tailsitter()
+    x = v.initial_state((0.0, 0.0, -10.0))
+    x[S.RATE] = (50.0, -1.0, -40.0)                     # rad/s
+    out = v.outputs(0.0, x, v.command_vector({}))
+    out[S.OUT_SF_B:S.OUT_SF_B + 3] = (400.0, -3.0, -200.0)  # m/s^2: a hard touchdown
+    suite = SensorSuite((2e-5, 0.0, 4e-5), 0.0, 0.004, 10_000, 20_000, 20_000, None)
+    suite.sample(4000, x, out)
+    assert ACCEL_RANGE_M_S2 == pytest.approx(16 * 9.80665, rel=1e-4) and GYRO_RANGE_RAD_S < math.radians(2000)
+    assert suite.meas[M_ACCEL:M_ACCEL + 3].tolist() == [ACCEL_RANGE_M_S2, -3.0, -ACCEL_RANGE_M_S2]
+    assert suite.meas[M_GYRO:M_GYRO + 3].tolist() == [GYRO_RANGE_RAD_S, -1.0, -GYRO_RANGE_RAD_S]
+    counts = suite.meas[M_ACCEL] / (9.80665 / 2048.0)
+    assert counts == pytest.approx(32767)               # the largest int16 PX4's FIFO holds
 
 
 def test_sensor_noise_has_its_white_and_gauss_markov_statistics():
@@ -405,14 +454,16 @@ def test_compiled_checksum_and_actuator_fast_path_agree_with_the_parser():
 
     def fast(frame: bytes, u: np.ndarray) -> tuple[int, int]:
         rx[:len(frame)] = np.frombuffer(frame, np.uint8)
-        return _controls_datagram(rx, len(frame), u, omap)
+        status, t_reply, flags = _controls_datagram(rx, len(frame), u, omap)
+        assert flags == (1 if status != NOT_ONE_ACTUATOR_FRAME else 0)
+        return status, t_reply
 
     for frame, t, expected in ((armed, 40_000, (CONTROLS_APPLIED, [0.0, 0.5, -1.0, -0.75])),   # clipped
                                (disarmed, 42_000, (CONTROLS_DISARMED, idle.tolist())),
                                (signed, 44_000, (CONTROLS_APPLIED, [0.0, 0.5, -1.0, -0.75]))):
         u = np.full(4, 0.3)
         status, t_reply = fast(frame, u)
-        assert (status, u.tolist()) == expected and t_reply == t
+        assert (status, u.tolist()) == expected and t_reply == t and isinstance(t_reply, int)
         assert omap[:16].tolist() == pytest.approx(controls)
         p = mav.Parser()
         (f,) = p.feed(frame)
@@ -538,7 +589,9 @@ def test_garbage_bad_crc_unknown_and_nan_controls_are_ignored_and_counted(tmp_pa
                 unknown = struct.pack("<BBBBBBBHB", 0xFD, 1, 0, 0, 0, 1, 1, 0xC350, 0) + b"\x07\x00\x00"
                 peer.send_raw(unknown)                                  # message id 50000
                 peer.send(peer.mav.system_time_encode(0, 0))            # valid, not for a simulator
-            if n in (30, 31):
+            if n in (40, 41):           # a PX4 built without lockstep: warned about once
+                peer.controls(m.time_usec, good, flags=0)
+            elif n in (30, 31):
                 peer.controls(m.time_usec, [math.nan] + good[1:])
             elif n == 32:
                 peer.controls(m.time_usec, [math.inf] * 16)
@@ -551,6 +604,7 @@ def test_garbage_bad_crc_unknown_and_nan_controls_are_ignored_and_counted(tmp_pa
     st = res.summary["source"]
     assert st["garbage_bytes"] >= 11 and st["bad_crc"] >= 1 and st["unknown_msgs"] == 1
     assert st["unhandled_msgs"] == 1 and st["bad_controls"] == 3 and st["warnings"]["bad_controls"] == 3
+    assert st["warnings"]["no_lockstep"] == 1
     assert st["reply_timeouts"] == 0
     rows = br.log()
     assert rows[1]["cmd_motor_left"] == 0.0 and rows[1]["cmd_motor_right"] == 0.0    # disarmed: all zero
@@ -613,6 +667,37 @@ def test_late_reply_after_a_timeout_does_not_shift_lockstep(tmp_path):
     st = res.summary["source"]
     assert res.exit_code == 0 and held
     assert st["reply_timeouts"] == 1 and st["stale_replies"] == 1 and st["warnings"]["timeout"] == 1
+
+
+def test_autopilot_that_never_sends_controls_fails_after_the_boot_timeout(tmp_path):
+    """Freewheel is paced at real time even at max speed (PX4 boots on a sane clock) and ends
+    after ``boot_timeout_s`` without a HIL_ACTUATOR_CONTROLS: exit 1, log and summary written."""
+    br = Bridge(tmp_path, max_speed=True, duration_s=100.0, noise=(), boot_timeout_s=0.4)
+    peer = Peer.tcp(br.port)
+    try:
+        t0 = time.monotonic()
+        sensors = sum(m.get_type() == "HIL_SENSOR" for m in peer.messages(timeout_s=5.0))
+        waited = time.monotonic() - t0
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 1 and "no HIL_ACTUATOR_CONTROLS" in res.message and "within 0.4 s" in res.message
+    assert waited < 2.0 and 0.3 * 250 < sensors < 0.6 * 250       # about 250 Hz wall, not flat out
+    assert json.loads((br.out / "summary.json").read_text())["exit_code"] == 1
+    assert len(br.log()) >= 2
+
+
+def test_run_the_autopilot_never_flew_is_a_failure(tmp_path):
+    br = Bridge(tmp_path, speed_factor=4.0, duration_s=0.2, noise=())
+    peer = Peer.tcp(br.port)
+    try:
+        for _ in peer.messages(timeout_s=5.0):
+            pass
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 1 and "before the autopilot sent any HIL_ACTUATOR_CONTROLS" in res.message
+    assert res.summary["simulated_s"] == pytest.approx(0.2) and res.summary["source"]["freewheel_exchanges"] == 50
 
 
 def test_silent_peer_fails_within_the_timeout(tmp_path, capsys):
