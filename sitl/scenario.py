@@ -238,6 +238,11 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
     builtin = _builtin(ctrl, init, phys) if kind == "builtin" else None
     crit = r.sub("criteria")
     crit.check_keys(_CRITERIA)
+    if crit.t and kind != "builtin":
+        # they measure the built-in controller's tracking of its setpoints: elsewhere they would
+        # be silently ignored and a run could pass that nothing checked
+        raise ConfigError(path, f"criteria.{next(iter(crit.t))}", f"no [criteria] with controller kind "
+                          f"\"{kind}\" (they measure how the built-in controller tracks its setpoints)")
     criteria = Criteria(
         max_altitude_error_m=crit.number("max_altitude_error_m", None, 0.0),
         max_altitude_lost_m=crit.number("max_altitude_lost_m", None, 0.0),

@@ -727,6 +727,33 @@ def test_silent_peer_fails_within_the_timeout(tmp_path, capsys):
     assert "run failed" in err and "no HIL_ACTUATOR_CONTROLS" in err and step in err
 
 
+def test_shipped_px4_mission_runs_in_lockstep(tmp_path):
+    """missions/px4_tailsitter_lockstep.toml: TCP 4560 for PX4 instance 0; here on a free port
+    and 0.4 s, answered by the stand-in (disarmed), it completes in lockstep from the ground."""
+    import dataclasses
+
+    from sitl.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "missions" / "px4_tailsitter_lockstep.toml")
+    assert (sc.controller_kind, sc.external.transport, sc.external.port, sc.external.max_speed) == \
+        ("external", "tcp", 4560, True)
+    port = free_tcp_port()
+    sc = dataclasses.replace(sc, duration_s=0.4, external=dataclasses.replace(sc.external, port=port))
+    box: dict = {}
+    th = threading.Thread(target=lambda: box.setdefault("res", run_scenario(sc, tmp_path / "px4")), daemon=True)
+    th.start()
+    peer = Peer.tcp(port)
+    try:
+        peer.hello()
+        assert reply_all(peer, alive=th.is_alive) >= 95
+    finally:
+        peer.close()
+    th.join(DEADLINE_S)
+    res = box["res"]
+    assert res.exit_code == 0, res.message
+    assert res.summary["source"]["lockstep_exchanges"] >= 95 and res.summary["final"]["down_m"] < 0.0
+
+
 def test_home_and_speed_factor_from_px4_environment(tmp_path, monkeypatch):
     monkeypatch.setenv("PX4_HOME_LAT", "-33.5")
     monkeypatch.setenv("PX4_HOME_LON", "151.25")

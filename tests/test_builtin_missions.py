@@ -59,3 +59,14 @@ def test_bad_builtin_keys_exit_2(tmp_path, capsys, edit, key):
     assert main(["run", str(sc), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert key in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("kind", ["open_loop", "external"])
+def test_criteria_without_the_builtin_controller_exit_2(tmp_path, capsys, kind):
+    """Criteria measure the built-in controller's tracking of its setpoints: with another kind
+    they are refused, not silently ignored (a run would pass that nothing checked)."""
+    sc = tmp_path / "crit.toml"
+    sc.write_text(f'[controller]\nkind = "{kind}"\n\n[criteria]\nmax_altitude_error_m = 2.0\n')
+    assert main(["run", str(sc), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "criteria.max_altitude_error_m" in err and kind in err and "Traceback" not in err
