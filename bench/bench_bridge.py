@@ -1,12 +1,12 @@
 """Lockstep bridge throughput: exchanges per second and real-time factor over TCP and UDP loopback.
 
-The tailsitter at 1 kHz physics and 250 Hz exchanges, noise on, no pacing (``max_speed``),
+The tailsitter (or the tilt-wing) at 1 kHz physics and 250 Hz exchanges, noise on, no pacing (``max_speed``),
 against a peer process that answers every HIL_SENSOR at once with a precomputed
 HIL_ACTUATOR_CONTROLS (hover commands, armed).  Beside it, in the same run, the raw-socket
 ping-pong rate between the same two processes with frames of the same sizes: the ceiling any
 lockstep exchange over that transport can reach.
 
-    python bench/bench_bridge.py [--seconds S]
+    python bench/bench_bridge.py [--seconds S] [--vehicle tailsitter|tiltwing]
 """
 from __future__ import annotations
 
@@ -132,7 +132,7 @@ def ping_pong(kind: str, n: int = 20000) -> float:
         _finish(proc)
 
 
-def bridge(kind: str, seconds: float, mode: str = "lockstep") -> dict:
+def bridge(kind: str, seconds: float, mode: str = "lockstep", vehicle: str = "tailsitter") -> dict:
     from sitl.runner import run_scenario
     from sitl.scenario import parse_scenario
 
@@ -144,8 +144,10 @@ def bridge(kind: str, seconds: float, mode: str = "lockstep") -> dict:
     else:
         proc = _spawn("udp", mode)
         port = int(proc.stdout.readline())
-    raw = {"vehicle": "tailsitter", "duration_s": seconds, "physics_rate_hz": 1000,
-           "initial": {"position_ned_m": [0.0, 0.0, -100.0], "euler_deg": [0.0, 90.0, 0.0]},
+    # the tailsitter hovering at 100 m on the peer's hover commands; the tilt-wing on the ground
+    initial = ({"position_ned_m": [0.0, 0.0, -100.0], "euler_deg": [0.0, 90.0, 0.0]} if vehicle == "tailsitter"
+               else {"on_ground": True, "position_ned_m": [0.0, 0.0, 0.0], "euler_deg": [0.0, 0.0, 0.0]})
+    raw = {"vehicle": vehicle, "duration_s": seconds, "physics_rate_hz": 1000, "initial": initial,
            "controller": {"kind": "external", "transport": kind, "port": port, "exchange_rate_hz": 250,
                           "max_speed": True, "connect_timeout_s": 30.0}}
     try:
@@ -164,16 +166,17 @@ def bridge(kind: str, seconds: float, mode: str = "lockstep") -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per transport")
+    ap.add_argument("--vehicle", choices=("tailsitter", "tiltwing"), default="tailsitter")
     args = ap.parse_args()
     from vehicle_models import load_vehicle
-    load_vehicle("tailsitter")         # JIT cache load outside the timed runs
-    print("lockstep bridge, tailsitter, 1 kHz physics, 250 Hz exchanges, noise on, max speed")
+    load_vehicle(args.vehicle)         # JIT cache load outside the timed runs
+    print(f"lockstep bridge, {args.vehicle}, 1 kHz physics, 250 Hz exchanges, noise on, max speed")
     for kind in ("tcp", "udp"):
         pp = ping_pong(kind)
-        b = bridge(kind, args.seconds)
+        b = bridge(kind, args.seconds, vehicle=args.vehicle)
         print(f"  {kind.upper()}: {_figures(b)};  raw ping-pong {pp:8.0f} round trips/s ({1e6 / pp:5.1f} us)")
     for kind in ("tcp", "udp"):
-        b = bridge(kind, args.seconds, "ground_truth")
+        b = bridge(kind, args.seconds, "ground_truth", args.vehicle)
         assert b["hil_state_interval_us"] == 5000, b
         print(f"  {kind.upper()} + HIL_STATE_QUATERNION at 200 Hz, as PX4 asks: {_figures(b)}")
 

@@ -153,10 +153,11 @@ class Bridge:
         seed = ctrl.pop("seed", 0)
         noise = ctrl.pop("noise", ALL_SENSORS)
         env = ctrl.pop("environment", {})
+        vehicle = ctrl.pop("vehicle", "tailsitter")
         controller = {"kind": "external", "port": self.port, "reply_timeout_s": 0.5, "max_timeouts": 3,
                       "connect_timeout_s": 10.0, "noise": {k: k in noise for k in ALL_SENSORS}}
         controller.update(ctrl)
-        raw = {"vehicle": "tailsitter", "duration_s": duration, "seed": seed, "initial": initial,
+        raw = {"vehicle": vehicle, "duration_s": duration, "seed": seed, "initial": initial,
                "controller": controller, "environment": env}
         self.sc = parse_scenario(raw, tmp_path / "bridge.toml")
         self.out = tmp_path / out
@@ -361,17 +362,29 @@ def test_sensors_at_rest_on_the_tail(tmp_path):
     assert g.time_usec == 1_767_225_600_000_000 + sensors[-1].time_usec - 120_000   # UNIX µs, measured 120 ms ago
 
 
-def test_level_tiltwing_accelerometer_reads_minus_g():
-    from sitl.sensors import M_ACCEL, M_GYRO, SensorSuite
+def test_level_tiltwing_on_the_ground_reads_minus_g_through_the_bridge(tmp_path):
+    from sitl.runner import warm_up
     from vehicle_models import load_vehicle
 
     v = load_vehicle("tiltwing")
-    x = v.initial_state((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), on_ground=True)
-    out = v.outputs(0.0, x, v.command_vector({}))
-    suite = SensorSuite((2e-5, 0.0, 4e-5), 0.0, 0.004, 10_000, 20_000, 20_000, None)
-    suite.sample(4000, x, out)
-    assert suite.meas[M_ACCEL:M_ACCEL + 3] == pytest.approx([0.0, 0.0, -9.80665], abs=0.02)
-    assert np.abs(suite.meas[M_GYRO:M_GYRO + 3]).max() < 1e-9
+    warm_up(v, v.initial_state((0.0, 0.0, -10.0)))        # a cold compile outlasts the peer's deadline
+    br = Bridge(tmp_path, vehicle="tiltwing", speed_factor=20.0, duration_s=0.3, noise=(),
+                initial={"on_ground": True, "position_ned_m": [0.0, 0.0, 0.0], "euler_deg": [0.0, 0.0, 0.0]})
+    peer = Peer.tcp(br.port)
+    last = None
+    try:
+        for m in peer.messages():
+            if m.get_type() == "HIL_SENSOR":
+                last = m
+                peer.controls(m.time_usec, [0.0] * 16, armed=False)
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 0, res.message
+    assert res.summary["vehicle"] == "tiltwing"
+    assert [last.xacc, last.yacc, last.zacc] == pytest.approx([0.0, 0.0, -9.80665], abs=0.02)   # level: -g on z
+    assert np.abs([last.xgyro, last.ygyro, last.zgyro]).max() < 1e-3
+    assert last.abs_pressure == pytest.approx(1013.25, abs=0.1)
 
 
 def test_imu_saturates_at_the_range_px4_can_store():
