@@ -3,7 +3,9 @@
 Behaviour follows PX4's ``SimulatorMavlink.cpp`` and Gazebo-classic's ``mavlink_interface.cpp``:
 
 * **Freewheel** until the first HIL_ACTUATOR_CONTROLS: every exchange sends HIL_SENSOR without
-  waiting (PX4 is still booting and will not answer), paced at wall-clock rate x speed factor.
+  waiting (PX4 is still booting and will not answer), paced at wall-clock rate x speed factor
+  (real time under ``max_speed``); after ``boot_timeout_s`` of it the run fails, and a run that
+  ends before lockstep ever began fails too (nothing flew the vehicle).
 * **Lockstep** after it: every exchange sends one HIL_SENSOR (``id`` 0, ``time_usec`` = the
   simulation clock) and waits for one HIL_ACTUATOR_CONTROLS, at most ``reply_timeout_s`` wall;
   on a timeout the last commands are kept (Gazebo's "poll timeout"); after ``max_timeouts`` in a
@@ -12,6 +14,11 @@ Behaviour follows PX4's ``SimulatorMavlink.cpp`` and Gazebo-classic's ``mavlink_
   goes out every simulated second.
 * A TCP peer that disconnects may reconnect within ``reply_timeout_s x max_timeouts``; the
   bridge then freewheels again until actuator messages resume.
+
+Per exchange, two compiled kernels do the work between the socket calls: :func:`_exchange_frames`
+(sensor suite, noise, HIL_SENSOR and HIL_STATE_QUATERNION into one buffer) and
+:func:`_controls_datagram` (a read of exactly one HIL_ACTUATOR_CONTROLS: checked, decoded and
+mapped to the vehicle's commands); anything else is parsed in Python (``mavlink_io.Parser``).
 
 Wall-clock pacing lives here, never in the physics; nothing wall-clock reaches the log.
 """
