@@ -31,6 +31,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--max-timeouts", type=int, help="consecutive reply timeouts before the run fails (default 5)")
     b.add_argument("--boot-timeout", type=float,
                    help="wall s PX4 may take to send its first HIL_ACTUATOR_CONTROLS (default 60)")
+    b.add_argument("--connect-timeout", type=float, help="wall s to wait for PX4 to connect over TCP (default 60)")
     b.add_argument("--duration", type=float, default=86400.0, help="simulated seconds (default 86400; Ctrl-C stops)")
     b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     b.add_argument("--out", help="output directory (default: out/bridge-<vehicle>)")
@@ -131,6 +132,8 @@ def bridge_scenario(args: argparse.Namespace) -> dict:
         ctrl["max_timeouts"] = args.max_timeouts
     if args.boot_timeout is not None:
         ctrl["boot_timeout_s"] = args.boot_timeout
+    if args.connect_timeout is not None:
+        ctrl["connect_timeout_s"] = args.connect_timeout
     return {
         "vehicle": vehicle, "duration_s": args.duration, "seed": args.seed,
         # a tailsitter stands on its tail (pitch 90 deg); other vehicles stand level
@@ -140,6 +143,14 @@ def bridge_scenario(args: argparse.Namespace) -> dict:
     }
 
 
+# scenario keys behind the options of `vtol-sitl bridge`, for its error messages
+_BRIDGE_FLAGS = {"controller.port": "--port", "controller.instance": "--instance", "controller.host": "--udp",
+                 "controller.speed_factor": "--speed-factor", "controller.max_speed": "--max-speed",
+                 "controller.reply_timeout_s": "--reply-timeout", "controller.max_timeouts": "--max-timeouts",
+                 "controller.boot_timeout_s": "--boot-timeout", "controller.connect_timeout_s": "--connect-timeout",
+                 "duration_s": "--duration", "seed": "--seed", "vehicle": "--vehicle"}
+
+
 def _cmd_bridge(args: argparse.Namespace) -> int:
     from .runner import run_scenario
     from .scenario import parse_scenario
@@ -147,10 +158,17 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
     if args.instance < 0:
         raise ConfigError("vtol-sitl bridge", "--instance", f"an integer >= 0, got {args.instance}")
     for name, v in (("--duration", args.duration), ("--speed-factor", args.speed_factor),
-                    ("--reply-timeout", args.reply_timeout), ("--boot-timeout", args.boot_timeout)):
+                    ("--reply-timeout", args.reply_timeout), ("--boot-timeout", args.boot_timeout),
+                    ("--connect-timeout", args.connect_timeout)):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise ConfigError("vtol-sitl bridge", name, f"a number > 0, got {v}")
-    sc = parse_scenario(bridge_scenario(args), Path("vtol-sitl bridge"))
+    try:
+        sc = parse_scenario(bridge_scenario(args), Path("vtol-sitl bridge"))
+    except ConfigError as e:    # name the option the user gave, not the scenario key behind it
+        flag = _BRIDGE_FLAGS.get(e.key)
+        if flag is None or e.file != "vtol-sitl bridge":
+            raise
+        raise ConfigError(e.file, flag, e.expected) from None
     name = Path(args.vehicle).stem
     out = Path(args.out) if args.out else Path("out") / f"bridge-{name}"
     if not args.quiet:

@@ -159,16 +159,16 @@ def sat_int(v: float, lo: int, hi: int) -> int:
 def hil_sensor_into(out: np.ndarray, seq: int, system_id: int, component_id: int,
                     time_us: int, ax: float, ay: float, az: float, gx: float, gy: float, gz: float,
                     mx_T: float, my_T: float, mz_T: float, abs_pressure_pa: float, diff_pressure_pa: float,
-                    temperature_K: float, fields: int, sensor_id: int) -> int:
+                    pressure_alt_m: float, temperature_K: float, fields: int, sensor_id: int) -> int:
     """HIL_SENSOR frame into ``out`` (a ``TX_BYTES`` buffer; length returned): accel = specific
     force FRD m/s², gyro FRD rad/s, mag FRD tesla -> gauss, pressures Pa -> hPa, temperature
-    K -> degC."""
+    K -> degC, pressure altitude m."""
     scratch = out[TX_SCRATCH:]
     scratch[0:8].view(np.uint64)[0] = time_us
     f = scratch[8:60].view(np.float32)
     f[0], f[1], f[2], f[3], f[4], f[5] = ax, ay, az, gx, gy, gz
     f[6], f[7], f[8] = mx_T * GAUSS_PER_TESLA, my_T * GAUSS_PER_TESLA, mz_T * GAUSS_PER_TESLA
-    f[9], f[10], f[11] = abs_pressure_pa * HPA_PER_PA, diff_pressure_pa * HPA_PER_PA, 0.0
+    f[9], f[10], f[11] = abs_pressure_pa * HPA_PER_PA, diff_pressure_pa * HPA_PER_PA, pressure_alt_m
     f[12] = temperature_K - KELVIN_0C
     scratch[60:64].view(np.uint32)[0] = fields
     scratch[64] = sensor_id
@@ -178,9 +178,11 @@ def hil_sensor_into(out: np.ndarray, seq: int, system_id: int, component_id: int
 
 @jit
 def _hil_sensor_frame(out, seq, system_id, component_id, time_us, ax, ay, az, gx, gy, gz,
-                      mx_T, my_T, mz_T, abs_pressure_pa, diff_pressure_pa, temperature_K, fields, sensor_id):
+                      mx_T, my_T, mz_T, abs_pressure_pa, diff_pressure_pa, pressure_alt_m, temperature_K, fields,
+                      sensor_id):
     return hil_sensor_into(out, seq, system_id, component_id, time_us, ax, ay, az, gx, gy, gz,
-                           mx_T, my_T, mz_T, abs_pressure_pa, diff_pressure_pa, temperature_K, fields, sensor_id)
+                           mx_T, my_T, mz_T, abs_pressure_pa, diff_pressure_pa, pressure_alt_m, temperature_K, fields,
+                           sensor_id)
 
 
 @jit_inline
@@ -259,12 +261,13 @@ class Encoder:
         return frame + x25_crc(frame[1:], CRC_EXTRA[msg_id]).to_bytes(2, "little")
 
     def hil_sensor(self, time_us: int, accel_m_s2, gyro_rad_s, mag_T, abs_pressure_pa: float,
-                   diff_pressure_pa: float, temperature_K: float, fields: int, sensor_id: int = 0) -> bytes:
+                   diff_pressure_pa: float, temperature_K: float, fields: int, sensor_id: int = 0,
+                   pressure_alt_m: float = 0.0) -> bytes:
         """HIL_SENSOR: accel = specific force FRD m/s², gyro FRD rad/s, mag FRD tesla, pressures Pa
         (the compiled :func:`hil_sensor_into`, which the bridge's kernel inlines)."""
         n = _hil_sensor_frame(self.buf, self.seq, self.system_id, self.component_id, time_us,
                               *accel_m_s2, *gyro_rad_s, *mag_T, abs_pressure_pa, diff_pressure_pa,
-                              temperature_K, fields, sensor_id)
+                              pressure_alt_m, temperature_K, fields, sensor_id)
         self.seq = (self.seq + 1) & 0xFF
         return self.buf[:n].tobytes()
 

@@ -50,6 +50,7 @@ from .sensors import (
     M_MAG,
     M_N,
     M_PRESSURE,
+    M_PRESSURE_ALT,
     M_TEMPERATURE,
     SAMPLED_BARO,
     SAMPLED_DIFF,
@@ -108,7 +109,7 @@ def _exchange_frames(t_us, x, out, suite, z, iz, buf, seq, system_id, component_
     n = mav.hil_sensor_into(buf, seq, system_id, component_id, t_us,
                             m[M_ACCEL], m[M_ACCEL + 1], m[M_ACCEL + 2], m[M_GYRO], m[M_GYRO + 1], m[M_GYRO + 2],
                             m[M_MAG], m[M_MAG + 1], m[M_MAG + 2], m[M_PRESSURE], m[M_DIFF_PRESSURE],
-                            m[M_TEMPERATURE], fields, 0)
+                            m[M_PRESSURE_ALT], m[M_TEMPERATURE], fields, 0)
     if ground_truth:
         lat, lon, alt = flat_earth_geodetic(home_lat_deg, home_lon_deg, suite[SU_HOME_ALT], x[0], x[1], x[2])
         tas = out[S.OUT_AIRSPEED]
@@ -262,6 +263,8 @@ class Px4LockstepSource:
     # --- ActuatorSource --------------------------------------------------------------------
     def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
         """Wait for the autopilot to connect (TCP), then start freewheeling."""
+        if self.transport.kind == "tcp" and self.cfg.port == 0:     # nobody else can tell PX4 the port
+            print(f"vtol-sitl: listening on TCP {self._where()}", file=sys.stderr, flush=True)
         if not self.transport.wait_connected(self.cfg.connect_timeout_s):
             raise SourceError(f"no autopilot connected to TCP {self._where()} within "
                               f"{self.cfg.connect_timeout_s:g} s (start PX4 with simulator_mavlink)")
@@ -348,7 +351,12 @@ class Px4LockstepSource:
                 self.parser.frames += 1
                 return self._controls_received(status, t_reply, flags, t_us)
         got = False
-        for f in self.parser.feed(self.rx_view[:n]):
+        p = self.parser
+        before = (p.garbage_bytes, p.bad_crc, p.unknown)
+        frames = p.feed(self.rx_view[:n])
+        if (p.garbage_bytes, p.bad_crc, p.unknown) != before:
+            self._warn_bad_bytes(before)
+        for f in frames:
             if f.msg_id == mav.MSG_HIL_ACTUATOR_CONTROLS:
                 t_reply, controls, mode, flags = mav.decode_actuator_controls(f.payload)
                 self.omap[MAP_CONTROLS:MAP_CONTROLS + 16] = controls
@@ -361,6 +369,15 @@ class Px4LockstepSource:
             else:
                 self.counts["unhandled_msgs"] += 1
         return got
+
+    def _warn_bad_bytes(self, before: tuple[int, int, int]) -> None:
+        p = self.parser
+        for kind, now, was, what in (("garbage", p.garbage_bytes, before[0], "bytes outside any MAVLink frame"),
+                                     ("bad_crc", p.bad_crc, before[1], "frames with a bad checksum"),
+                                     ("unknown_msgs", p.unknown, before[2],
+                                      "frames with a message id outside MAVLink's common dialect")):
+            if now > was:
+                self._warn(kind, f"{now - was} {what} from the autopilot ignored ({now} so far)")
 
     def _controls_received(self, status: int, t_reply: int, flags: int, t_us: int) -> bool:
         """Count an applied (or refused) HIL_ACTUATOR_CONTROLS stamped ``t_reply``; True if it

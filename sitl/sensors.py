@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vehicle_models import state as S
-from vehicle_models.atmosphere import isa
+from vehicle_models.atmosphere import isa, pressure_altitude_m
 from vehicle_models.frames import rot_n2b
 from vehicle_models.integrator import clip
 from vehicle_models.jit import jit, jit_inline
@@ -152,7 +152,7 @@ class NormalStream:
 ROW_ACCEL, ROW_GYRO, ROW_MAG, ROW_BARO, ROW_DIFF, SUITE_ROWS = 0, 3, 6, 9, 10, 11
 SUITE_DEVIATES = 2 * SUITE_ROWS            # the most one sample_suite call draws
 # the measurement vector (SI): the last value of every sensor, held between its samples
-M_ACCEL, M_GYRO, M_MAG, M_PRESSURE, M_TEMPERATURE, M_DIFF_PRESSURE, M_N = 0, 3, 6, 9, 10, 11, 12
+M_ACCEL, M_GYRO, M_MAG, M_PRESSURE, M_TEMPERATURE, M_DIFF_PRESSURE, M_PRESSURE_ALT, M_N = 0, 3, 6, 9, 10, 11, 12, 13
 # bits of what one call sampled (the IMU every call)
 SAMPLED_IMU, SAMPLED_MAG, SAMPLED_BARO, SAMPLED_DIFF = 1, 2, 4, 8
 # rows of the schedule: (period µs, next due µs) of the slower sensors
@@ -188,7 +188,8 @@ def sample_suite(t_us: int, x: np.ndarray, out: np.ndarray, suite: np.ndarray, z
       gyroscope: ``w_B``, rad/s; both saturate at their range (``ACCEL_RANGE_M_S2``,
       ``GYRO_RANGE_RAD_S``);
     * magnetometer: the home WMM field ``B_N`` rotated into the body, ``R(q_NB)^T B_N``, tesla;
-    * barometer: ISA static pressure (Pa) and temperature (K) at ``home_alt - down``;
+    * barometer: ISA static pressure (Pa) and temperature (K) at ``home_alt - down``, and the
+      pressure altitude (m) of the measured pressure;
     * airspeed: pitot-static differential pressure along body x, ``0.5 rho u |u|`` (Pa, signed),
       ``u = V cos(alpha) cos(beta)`` the air-relative velocity's body-x component.
     """
@@ -213,6 +214,7 @@ def sample_suite(t_us: int, x: np.ndarray, out: np.ndarray, suite: np.ndarray, z
         t_k, p_pa, _ = isa(suite[SU_HOME_ALT] - x[S.I_P0 + 2])
         meas[M_PRESSURE], meas[M_TEMPERATURE] = p_pa, t_k
         iz = gauss_markov(noise, ROW_BARO, 1, meas, M_PRESSURE, z, iz)
+        meas[M_PRESSURE_ALT] = pressure_altitude_m(meas[M_PRESSURE])
         sampled |= SAMPLED_BARO
     if _due(sched, SCHED_DIFF, t_us):
         u = out[S.OUT_AIRSPEED] * math.cos(out[S.OUT_ALPHA]) * math.cos(out[S.OUT_BETA])

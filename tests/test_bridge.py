@@ -346,6 +346,7 @@ def test_sensors_at_rest_on_the_tail(tmp_path):
     assert acc == pytest.approx([9.80665, 0.0, 0.0], abs=0.02)          # nose up: +g along body x
     assert np.abs([last.xgyro, last.ygyro, last.zgyro]).max() < 1e-3
     assert last.abs_pressure == pytest.approx(1013.25, abs=0.05)         # CG 0.22 m above sea level
+    assert last.pressure_alt == pytest.approx(0.22, abs=0.02)           # ISA altitude of that pressure
     assert last.temperature == pytest.approx(15.0, abs=0.01)
     assert abs(last.diff_pressure) < 1e-4
     b_ned = np.array(wmm_field_ned_T(PX4_DEFAULT_HOME_LAT_DEG, PX4_DEFAULT_HOME_LON_DEG, 0.0, 2026.0)) * 1e4
@@ -618,6 +619,7 @@ def test_garbage_bad_crc_unknown_and_nan_controls_are_ignored_and_counted(tmp_pa
     assert st["garbage_bytes"] >= 11 and st["bad_crc"] >= 1 and st["unknown_msgs"] == 1
     assert st["unhandled_msgs"] == 1 and st["bad_controls"] == 3 and st["warnings"]["bad_controls"] == 3
     assert st["warnings"]["no_lockstep"] == 1
+    assert st["warnings"]["garbage"] >= 1 and st["warnings"]["bad_crc"] >= 1 and st["warnings"]["unknown_msgs"] == 1
     assert st["reply_timeouts"] == 0
     rows = br.log()
     assert rows[1]["cmd_motor_left"] == 0.0 and rows[1]["cmd_motor_right"] == 0.0    # disarmed: all zero
@@ -797,6 +799,11 @@ def test_bad_input_exits_2_with_one_message(tmp_path, capsys):
     assert "HOST:PORT" in capsys.readouterr().err
     assert main(["bridge", "--udp", "no.such.host.invalid:14560", "--out", str(tmp_path / "o")]) == 2
     assert "cannot use UDP" in capsys.readouterr().err
+    for args, flag in ((["--port", "99999"], "--port:"), (["--instance", "70000"], "--port:"),
+                       (["--max-timeouts", "0"], "--max-timeouts:"), (["--seed", "-3"], "--seed:")):
+        assert main(["bridge", *args, "--out", str(tmp_path / "o")]) == 2       # the option, not the key
+        err = capsys.readouterr().err
+        assert flag in err and "controller." not in err and "Traceback" not in err, err
     sc = tmp_path / "s.toml"
     sc.write_text('[controller]\nkind = "external"\ntransport = "serial"\n')
     assert main(["run", str(sc)]) == 2

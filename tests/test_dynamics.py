@@ -15,7 +15,7 @@ import pytest
 
 from vehicle_models import frames
 from vehicle_models import state as S
-from vehicle_models.atmosphere import isa
+from vehicle_models.atmosphere import isa, pressure_altitude_m
 from vehicle_models.propeller import prop_thrust_torque
 from vehicle_models.tailsitter import DEFAULT_FILE, Tailsitter
 from vehicle_models.trim import hover_trim
@@ -347,3 +347,9 @@ def test_quaternion_norm_long_tumbling_run():
         worst = max(worst, abs(float(np.linalg.norm(x[S.QUAT])) - 1.0))
     assert worst < 1e-12, worst
     assert x[2] < 0.0                              # still airborne
+
+
+def test_pressure_altitude_inverts_isa_across_the_tropopause():
+    for h in np.linspace(-900.0, 19_000.0, 59):
+        assert pressure_altitude_m(isa(h)[1]) == pytest.approx(h, abs=1e-6)
+    assert pressure_altitude_m(101325.0) == 0.0 and isa(0.0)[1] == 101325.0

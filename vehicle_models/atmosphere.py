@@ -34,3 +34,15 @@ def isa(alt_msl_m: float) -> tuple[float, float, float]:
         p11 = P0_PA * (t / T0_K) ** _EXP
         p = p11 * math.exp(-G0_M_S2 * (h - H_TROPOPAUSE_M) / (R_AIR_J_KG_K * t))
     return t, p, p / (R_AIR_J_KG_K * t)
+
+
+@jit
+def pressure_altitude_m(p_pa: float) -> float:
+    """The ISA altitude MSL (m) of static pressure ``p_pa``: :func:`isa` inverted (what a
+    barometric altimeter set to 1013.25 hPa reads), ``h = (T0/L)((p/p0)^(1/EXP) - 1)`` below
+    11 km, the isothermal law above."""
+    t11 = T0_K + LAPSE_K_M * H_TROPOPAUSE_M
+    p11 = P0_PA * (t11 / T0_K) ** _EXP
+    if p_pa >= p11:
+        return T0_K / LAPSE_K_M * ((p_pa / P0_PA) ** (1.0 / _EXP) - 1.0)
+    return H_TROPOPAUSE_M - R_AIR_J_KG_K * t11 / G0_M_S2 * math.log(p_pa / p11)
