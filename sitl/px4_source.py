@@ -448,7 +448,7 @@ class Px4LockstepSource:
                                   f"of sending sensors ({self._freewheel_count()}); is PX4 running with a "
                                   "simulator airframe whose outputs (PWM_MAIN_FUNC*) are configured?")
             if remaining <= 0.0 or not self.transport.connected:
-                self.wall_next = max(self.wall_next, time.perf_counter())
+                self._behind(self.freewheel_period_s)
                 return
 
     def _freewheel_count(self) -> str:
@@ -468,7 +468,15 @@ class Px4LockstepSource:
         if self.wall_next > now:
             time.sleep(self.wall_next - now)
         else:
-            self.wall_next = now    # behind (the autopilot is slower): no catch-up burst
+            self._behind(self.wall_period_s)
+
+    def _behind(self, period_s: float) -> None:
+        """Past this exchange's wall deadline: a lag under one period (a late wake-up) is made up
+        by the next exchange, so the pace holds on average; a longer one (the autopilot is
+        slower) restarts the schedule from now, with no catch-up burst."""
+        now = time.perf_counter()
+        if now - self.wall_next > period_s:
+            self.wall_next = now
 
     def _reconnect(self, t_us: int) -> None:
         budget = self.cfg.reply_timeout_s * self.cfg.max_timeouts

@@ -684,6 +684,25 @@ def test_late_reply_after_a_timeout_does_not_shift_lockstep(tmp_path):
     assert st["reply_timeouts"] == 1 and st["stale_replies"] == 1 and st["warnings"]["timeout"] == 1
 
 
+def test_paced_lockstep_runs_at_the_speed_factor(tmp_path):
+    br = Bridge(tmp_path, speed_factor=2.0, duration_s=0.6, noise=())
+    peer = Peer.tcp(br.port)
+    arrivals = []
+    try:
+        for m in peer.messages(alive=br.thread.is_alive):
+            if m.get_type() == "HIL_SENSOR":
+                arrivals.append(time.perf_counter())
+                peer.controls(m.time_usec, [0.0] * 16, armed=False)
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 0, res.message
+    assert res.summary["source"]["lockstep_exchanges"] >= 148
+    # 4 ms simulated per exchange at speed factor 2: 2 ms wall, on average over the run
+    span = arrivals[-1] - arrivals[10]
+    assert span == pytest.approx((len(arrivals) - 11) * 0.002, rel=0.05)
+
+
 def test_autopilot_that_never_sends_controls_fails_after_the_boot_timeout(tmp_path):
     """Freewheel is paced at real time even at max speed (PX4 boots on a sane clock) and ends
     after ``boot_timeout_s`` without a HIL_ACTUATOR_CONTROLS: exit 1, log and summary written."""
@@ -702,17 +721,21 @@ def test_autopilot_that_never_sends_controls_fails_after_the_boot_timeout(tmp_pa
     assert len(br.log()) >= 2
 
 
-def test_run_the_autopilot_never_flew_is_a_failure(tmp_path):
-    br = Bridge(tmp_path, speed_factor=4.0, duration_s=0.2, noise=())
+def test_run_the_autopilot_never_flew_is_a_failure_and_freewheel_keeps_its_pace(tmp_path):
+    br = Bridge(tmp_path, speed_factor=2.0, duration_s=0.5, noise=())
     peer = Peer.tcp(br.port)
+    arrivals = []
     try:
-        for _ in peer.messages(timeout_s=5.0):
-            pass
+        for m in peer.messages(timeout_s=5.0):
+            if m.get_type() == "HIL_SENSOR":
+                arrivals.append(time.perf_counter())
     finally:
         peer.close()
     res = br.join()
     assert res.exit_code == 1 and "before the autopilot sent any HIL_ACTUATOR_CONTROLS" in res.message
-    assert res.summary["simulated_s"] == pytest.approx(0.2) and res.summary["source"]["freewheel_exchanges"] == 50
+    assert res.summary["simulated_s"] == pytest.approx(0.5) and res.summary["source"]["freewheel_exchanges"] == 125
+    # 124 intervals of 2 ms wall (4 ms simulated at speed factor 2): late wake-ups are made up
+    assert arrivals[-1] - arrivals[0] == pytest.approx(124 * 0.002, rel=0.05)
 
 
 def test_silent_peer_fails_within_the_timeout(tmp_path, capsys):
