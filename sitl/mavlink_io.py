@@ -8,19 +8,17 @@ The hot path is compiled (numba): per lockstep exchange, :func:`hil_sensor_into`
 :func:`actuator_controls_datagram` checks and decodes a read that holds exactly one
 HIL_ACTUATOR_CONTROLS; the bridge's kernels inline them.  pymavlink's generic
 ``pack``/``parse_buffer`` cost 18 µs and 32 µs per message here (no ``fastcrc``); ``struct``
-with the C CRC and :class:`Parser` still about 9 µs for the sensor frame and the reply (pack
+with a C CRC and :class:`Parser` still about 9 µs for the sensor frame and the reply (pack
 3.3, parse 4.8, decode 0.8), which with the Python sensor models held the bridge near 30x real
 time.  Everything else (HIL_GPS at 10 Hz, heartbeats, commands, and any read that is not one
-clean actuator frame) goes through ``struct`` and :class:`Parser`.  The checksum is MAVLink's
-CRC-16/MCRF4XX (X.25): compiled, byte by byte as MAVLink's ``checksum.h`` does it; in Python,
-the C ``binascii.crc_hqx`` (CRC-CCITT, the same polynomial unreflected) on bit-reversed bytes.
-Wire layouts and ``CRC_EXTRA`` come from pymavlink's ``common`` dialect at import;
-``tests/test_bridge.py`` checks that pymavlink decodes every frame this module writes, that
-both checksums agree, and that the compiled reader and :class:`Parser` act the same.
+clean actuator frame) goes through ``struct`` and :class:`Parser`.  For both, the checksum is
+MAVLink's CRC-16/MCRF4XX (X.25), compiled, byte by byte as MAVLink's ``checksum.h`` does it.  Wire layouts and
+``CRC_EXTRA`` come from pymavlink's ``common`` dialect at import; ``tests/test_bridge.py``
+checks that pymavlink decodes every frame this module writes, that the checksum equals
+pymavlink's own, and that the compiled reader and :class:`Parser` act the same.
 """
 from __future__ import annotations
 
-import binascii
 import math
 import struct
 import sys
@@ -76,17 +74,6 @@ _ACTUATOR_CONTROLS = struct.Struct("<QQ16fB")
 _COMMAND_LONG = struct.Struct("<7fHBBB")
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")   # magic len incompat compat seq sys comp msgid(lo16) msgid(hi8)
 
-_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-
-
-_REV8_EXTRA = [bytes((_REV8[i],)) for i in range(256)]
-
-
-def x25_crc(data: bytes, crc_extra: int) -> int:
-    """MAVLink's checksum: CRC-16/MCRF4XX (reflected 0x1021, init 0xFFFF) of ``data`` + CRC_EXTRA."""
-    c = binascii.crc_hqx(_REV8_EXTRA[crc_extra], binascii.crc_hqx(data.translate(_REV8), 0xFFFF))
-    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
-
 
 # --- compiled hot path -----------------------------------------------------------------------
 _CRC_EXTRA_HIL_SENSOR = CRC_EXTRA[MSG_HIL_SENSOR]
@@ -118,8 +105,13 @@ def crc_x25(data: np.ndarray, start: int, end: int, crc_extra: int) -> int:
 
 @jit
 def crc_x25_array(data: np.ndarray, crc_extra: int) -> int:
-    """:func:`crc_x25` of all of ``data`` (Python entry point, for checks)."""
+    """:func:`crc_x25` of all of ``data`` (Python entry point)."""
     return crc_x25(data, 0, data.size, crc_extra)
+
+
+def x25_crc(data: bytes, crc_extra: int) -> int:
+    """MAVLink's checksum of ``data`` + CRC_EXTRA, for the Python paths: :func:`crc_x25`."""
+    return crc_x25_array(np.frombuffer(bytes(data), np.uint8), crc_extra)
 
 
 @jit_inline

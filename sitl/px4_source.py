@@ -62,6 +62,7 @@ from .sensors import (
     Home,
     NormalStream,
     SensorSuite,
+    due,
     flat_earth_geodetic,
     sample_suite,
     wmm_field_ned_T,
@@ -192,22 +193,19 @@ def warm_up_kernels(vehicle: Vehicle) -> None:
     gps = Gps(Home(0.0, 0.0, 0.0), 0.1, 0.0, 0.1, NormalStream(np.random.default_rng(0)))
     gps.record(0, [0.0] * 6)
     gps.sample()            # the GPS noise (apply_noise) and flat_earth_geodetic
+    _Every(GPS_PERIOD_US).due(0)
+    mav.Parser().feed(reply)     # the checksum on the Python path
 
 
 class _Every:
-    """A simulated-time schedule: ``due(t)`` is True once per ``period_us`` (no drift)."""
+    """A simulated-time schedule: ``due(t)`` is True once per ``period_us``, by the sensors'
+    own rule (:func:`sensors.due`: no drift, no catch-up burst after a late call)."""
 
     def __init__(self, period_us: int, first_us: int | None = None):
-        self.period = period_us
-        self.next = period_us if first_us is None else first_us
+        self.sched = np.array([[period_us, period_us if first_us is None else first_us]], dtype=float)
 
     def due(self, t_us: int) -> bool:
-        if t_us < self.next:
-            return False
-        self.next += self.period
-        if self.next <= t_us:       # a late call never bursts to catch up
-            self.next = t_us + self.period
-        return True
+        return due(self.sched, 0, t_us)
 
 
 class Px4LockstepSource:
@@ -233,9 +231,9 @@ class Px4LockstepSource:
                                  self.stream, tuple(cfg.noise))
         self.gps = Gps(self.home, GPS_PERIOD_US / US_PER_S, cfg.gps_delay_s, dt,
                        self.stream if "gps" in cfg.noise else None)
-        self.u_idle = vehicle.command_vector({})
-        self.u = self.u_idle.copy()
-        self.omap = output_map(self.u_idle, [(c.index, c.actuator, c.scale, c.offset,
+        u_idle = vehicle.command_vector({})
+        self.u = u_idle.copy()
+        self.omap = output_map(u_idle, [(c.index, c.actuator, c.scale, c.offset,
                                               vehicle.actuators[c.actuator].cmd_min,
                                               vehicle.actuators[c.actuator].cmd_max)
                                              for c in vehicle.control_map.channels])

@@ -167,8 +167,9 @@ SU_N = SU_NOISE + SUITE_ROWS * N_COLS
 
 
 @jit_inline
-def _due(sched: np.ndarray, k: int, t_us: int) -> bool:
-    """Once per period of row ``k``, without drift; a late call never bursts to catch up."""
+def due(sched: np.ndarray, k: int, t_us: int) -> bool:
+    """True once per period of row ``k`` of ``sched`` ((period, next due) rows, µs), without
+    drift; a late call never bursts to catch up."""
     if t_us < sched[k, 1]:
         return False
     sched[k, 1] += sched[k, 0]
@@ -204,19 +205,19 @@ def sample_suite(t_us: int, x: np.ndarray, out: np.ndarray, suite: np.ndarray, z
         meas[M_ACCEL + k] = clip(meas[M_ACCEL + k], -ACCEL_RANGE_M_S2, ACCEL_RANGE_M_S2)
         meas[M_GYRO + k] = clip(meas[M_GYRO + k], -GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S)
     sampled = SAMPLED_IMU
-    if _due(sched, SCHED_MAG, t_us):
+    if due(sched, SCHED_MAG, t_us):
         m0, m1, m2 = rot_n2b(x[S.I_Q0], x[S.I_Q0 + 1], x[S.I_Q0 + 2], x[S.I_Q0 + 3],
                              suite[SU_FIELD], suite[SU_FIELD + 1], suite[SU_FIELD + 2])
         meas[M_MAG], meas[M_MAG + 1], meas[M_MAG + 2] = m0, m1, m2
         iz = gauss_markov(noise, ROW_MAG, 3, meas, M_MAG, z, iz)
         sampled |= SAMPLED_MAG
-    if _due(sched, SCHED_BARO, t_us):
+    if due(sched, SCHED_BARO, t_us):
         t_k, p_pa, _ = isa(suite[SU_HOME_ALT] - x[S.I_P0 + 2])
         meas[M_PRESSURE], meas[M_TEMPERATURE] = p_pa, t_k
         iz = gauss_markov(noise, ROW_BARO, 1, meas, M_PRESSURE, z, iz)
         meas[M_PRESSURE_ALT] = pressure_altitude_m(meas[M_PRESSURE])
         sampled |= SAMPLED_BARO
-    if _due(sched, SCHED_DIFF, t_us):
+    if due(sched, SCHED_DIFF, t_us):
         u = out[S.OUT_AIRSPEED] * math.cos(out[S.OUT_ALPHA]) * math.cos(out[S.OUT_BETA])
         meas[M_DIFF_PRESSURE] = 0.5 * out[S.OUT_RHO] * u * abs(u)
         iz = gauss_markov(noise, ROW_DIFF, 1, meas, M_DIFF_PRESSURE, z, iz)

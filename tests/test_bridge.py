@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.generator.mavcrc import x25crc
 
 from sitl import mavlink_io as mav
 from sitl.cli import main
@@ -438,7 +439,7 @@ def test_sensor_noise_has_its_white_and_gauss_markov_statistics():
 
 
 def test_compiled_checksum_and_actuator_fast_path_agree_with_the_parser():
-    """The compiled X.25 equals the C one; the compiled reader takes exactly one good
+    """The compiled X.25 equals pymavlink's; the compiled reader takes exactly one good
     HIL_ACTUATOR_CONTROLS (truncated or signed) and refuses everything else to the Parser."""
     from sitl.px4_source import (
         CONTROLS_APPLIED,
@@ -452,7 +453,9 @@ def test_compiled_checksum_and_actuator_fast_path_agree_with_the_parser():
     for n in (1, 7, 64, 255, 1000):
         data = rng.integers(0, 256, n, dtype=np.uint8)
         extra = int(rng.integers(0, 256))
-        assert mav.crc_x25_array(data, extra) == mav.x25_crc(data.tobytes(), extra)
+        ref = x25crc(data.tobytes())                        # pymavlink's own implementation
+        ref.accumulate(bytes((extra,)))
+        assert mav.crc_x25_array(data, extra) == mav.x25_crc(data.tobytes(), extra) == ref.crc
     m = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     controls = [0.5, -0.25, 0.0, 0.0, 0.75, -1.0] + [0.0] * 10
     armed = m.hil_actuator_controls_encode(40_000, controls, 129, 1).pack(m)
