@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from sitl import mavlink_io as mav
+from sitl.px4 import mavlink_io as mav
 
 PEER_IDLE_S = 3.0          # the peer process exits after this long without traffic
 

@@ -36,6 +36,30 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     b.add_argument("--out", help="output directory (default: out/bridge-<vehicle>)")
     b.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    f = sub.add_parser("fly", help="fly a vehicle with an autopilot (PX4 SITL), optionally a .plan or MAVSDK script")
+    f.add_argument("--vehicle", default="tailsitter", help="tailsitter, tiltwing or a vehicle TOML file")
+    f.add_argument("--autopilot", default="px4", help="px4 (a PX4 SITL build, see --px4-build)")
+    f.add_argument("--px4-build", metavar="DIR",
+                   help="PX4 SITL build folder with bin/px4 and etc/ (default $PX4_BUILD_DIR)")
+    f.add_argument("--instance", type=int, default=0,
+                   help="autopilot instance N: simulator port 4560+N, MAVSDK 14540+N, QGC 18570+N (default 0)")
+    fpace = f.add_mutually_exclusive_group()
+    fpace.add_argument("--speed-factor", type=float, help="simulated s per wall s (default 1)")
+    fpace.add_argument("--max-speed", action="store_true", help="as fast as the autopilot runs")
+    f.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="autopilot parameter at boot (after the airframe's), may be repeated")
+    f.add_argument("--transport", default="tcp", help="tcp (PX4's default) or udp (simulator_mavlink -u)")
+    f.add_argument("--duration", type=float, help="simulated seconds to fly (default: until the mission or "
+                                                  "script ends, or Ctrl-C)")
+    fm = f.add_mutually_exclusive_group()
+    fm.add_argument("--mission", metavar="FILE.plan", help="a QGroundControl plan: uploaded, flown to its end")
+    fm.add_argument("--script", metavar="FILE.py", help="a MAVSDK-Python script, run as: python FILE.py URL")
+    f.add_argument("--ready-timeout", type=float, default=120.0,
+                   help="wall s for the autopilot to be ready to arm (default 120)")
+    f.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    f.add_argument("--out", help="output directory (default: out/fly-<vehicle>)")
+    f.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    f.add_argument("--verbose", action="store_true", help="also print the autopilot's console")
     pl = sub.add_parser("plot", help="write PNG figures of a run directory (needs matplotlib)")
     pl.add_argument("run_dir", help="a directory written by vtol-sitl run")
     return p
@@ -152,7 +176,7 @@ _BRIDGE_FLAGS = {"controller.port": "--port", "controller.instance": "--instance
 
 
 def _cmd_bridge(args: argparse.Namespace) -> int:
-    from .runner import run_scenario
+    from .runner import build, run_scenario
     from .scenario import parse_scenario
 
     if args.instance < 0:
@@ -171,15 +195,36 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
         raise ConfigError(e.file, flag, e.expected) from None
     name = Path(args.vehicle).stem
     out = Path(args.out) if args.out else Path("out") / f"bridge-{name}"
+    built = build(sc)       # compiles and binds: a port in use is reported here, before anything else
+    cfg = sc.external
+    where = (f"sending to UDP {built[2].where()}" if cfg.transport == "udp"
+             else f"listening on TCP {built[2].where()}")
     if not args.quiet:
-        cfg = sc.external
-        where = (f"sending to UDP {cfg.host}:{cfg.port}" if cfg.transport == "udp"
-                 else f"listening on TCP {cfg.host}:{cfg.port}" if cfg.port
-                 else f"listening on a free TCP port of {cfg.host} (summary.json: source.address)")
         pace = "max speed" if cfg.max_speed else f"speed factor {cfg.speed_factor:g}"
-        print(f"vtol-sitl bridge: {name}, {where}, {pace}; Ctrl-C stops", file=sys.stderr)
-    res = run_scenario(sc, out, progress=False)
+        print(f"vtol-sitl bridge: {name}, {where}, {pace}; Ctrl-C stops", file=sys.stderr, flush=True)
+    elif cfg.transport == "tcp" and cfg.port == 0:      # the one thing needed to connect
+        print(f"vtol-sitl bridge: {where}", file=sys.stderr, flush=True)
+    res = run_scenario(sc, out, progress=False, built=built)
     return _report(res, out, args.quiet)
+
+
+def _cmd_fly(args: argparse.Namespace) -> int:
+    from .fly import FlyOptions, fly, parse_param
+
+    for name, v in (("--duration", args.duration), ("--speed-factor", args.speed_factor),
+                    ("--ready-timeout", args.ready_timeout)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ConfigError("vtol-sitl fly", name, f"a number > 0, got {v}")
+    name = Path(args.vehicle).stem
+    opts = FlyOptions(
+        vehicle=args.vehicle, autopilot=args.autopilot, px4_build=args.px4_build, instance=args.instance,
+        speed_factor=args.speed_factor, max_speed=args.max_speed,
+        params=dict(parse_param(p) for p in args.param),
+        out=Path(args.out) if args.out else Path("out") / f"fly-{name}", duration_s=args.duration,
+        mission=Path(args.mission) if args.mission else None, script=Path(args.script) if args.script else None,
+        transport=args.transport, seed=args.seed, ready_timeout_s=args.ready_timeout, quiet=args.quiet,
+        verbose=args.verbose)
+    return fly(opts)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -189,6 +234,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_run(args)
         if args.cmd == "bridge":
             return _cmd_bridge(args)
+        if args.cmd == "fly":
+            return _cmd_fly(args)
         if args.cmd == "plot":
             from .plot import plot_run
             for path in plot_run(args.run_dir):
@@ -207,6 +254,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         print(f"vtol-sitl: error: {e.filename or ''}: {e.strerror}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("vtol-sitl: interrupted", file=sys.stderr)
+        return 130
     return 2
 
 

@@ -14,13 +14,19 @@ class SourceError(Exception):
     """The actuator source cannot go on (e.g. the autopilot stopped answering): exit code 1."""
 
 
+class SourceFinished(Exception):
+    """The actuator source has ended the run as it should (e.g. the autopilot was shut down):
+    the run is complete, exit code 0, and the message says why it ended."""
+
+
 class ActuatorSource(Protocol):
     """Produces normalised actuator commands (vehicle actuator order).
 
     The runner calls ``reset`` once, then ``update`` every ``period_steps`` physics steps with
     the simulation time and state, ``finish(t_us)`` (if the source has it) when the run has
     completed, and ``close`` at the end whatever happened.  ``update`` and ``finish`` may raise
-    :class:`SourceError` to fail the run (the log and summary are still written).
+    :class:`SourceError` to fail the run (the log and summary are still written); ``update`` may
+    raise :class:`SourceFinished` to end it early as a completed run.
     """
 
     #: update period in physics steps, or None for commands that never change

@@ -11,7 +11,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import Callable, TextIO
 
 import numpy as np
 
@@ -20,7 +20,7 @@ from vehicle_models import state as S
 from vehicle_models.frames import euler_to_quat, normalize_quat, quat_to_euler
 
 from .clock import SimClock
-from .controllers import ActuatorSource, OpenLoop, SourceError
+from .controllers import ActuatorSource, OpenLoop, SourceError, SourceFinished
 from .scenario import Scenario, check_against_vehicle
 
 BASE_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
@@ -75,7 +75,7 @@ def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
                               act, on_ground=sc.on_ground)
     warm_up(vehicle, x)     # before any socket is opened
     if sc.controller_kind == "external":
-        from .px4_source import Px4LockstepSource
+        from .px4.bridge import Px4LockstepSource
         return vehicle, x, Px4LockstepSource(vehicle, sc, np.random.default_rng(sc.seed))
     if sc.controller_kind == "builtin":
         from .control.builtin import make_builtin, trim_initial_state
@@ -209,13 +209,19 @@ def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
         f.writelines(",".join(f"{v:.10g}" for v in r) + "\n" for r in rows)
 
 
-def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> RunResult:
+def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
+                 stop: Callable[[float], str | None] | None = None,
+                 built: tuple[Vehicle, np.ndarray, ActuatorSource] | None = None) -> RunResult:
     """Run ``sc`` headless; write ``out_dir/log.csv`` and ``out_dir/summary.json``.
+
+    ``stop(t_s)``, called at every log row, may end the run early as a completed one by returning
+    the reason (or fail it by raising :class:`SourceError`); ``built`` is what :func:`build` made
+    (for a caller that needs the source before the run starts).
 
     Raises :class:`vehicle_models.ConfigError` before anything runs if the scenario does not fit
     its vehicle; any failure after that is reported in the result (exit code 1).
     """
-    vehicle, x, source = build(sc)
+    vehicle, x, source = built if built is not None else build(sc)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     clock = SimClock(sc.physics_rate_hz)
@@ -267,6 +273,11 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
             if k % per_log == 0 or k == n_total:
                 log.write(row(clock.t_s, x, u))
                 bar.update(clock.t_s)
+                if stop is not None:
+                    reason = stop(clock.t_s)
+                    if reason is not None:
+                        message = reason
+                        break
             if period is not None and k % period == 0:
                 u = source.update(clock.t_us, x)
         finish = getattr(source, "finish", None)
@@ -274,6 +285,8 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
             finish(clock.t_us)
     except SourceError as e:
         exit_code, message = 1, f"t = {clock.t_s:.6f} s (step {clock.step_index}): {e}"
+    except SourceFinished as e:
+        message = str(e)
     except KeyboardInterrupt:
         exit_code, message = 130, f"interrupted at t = {clock.t_s:.3f} s"
     finally:
@@ -282,6 +295,10 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
         bar.done()
         wall = time.perf_counter() - t_wall0
         final = dict(zip(columns, log.last)) if log.last else {}
+        stats = source.stats()
+        overall = clock.t_s / wall if wall > 0 else None
+        # an autopilot in lockstep: the speed of lockstep itself, its waits reported beside it
+        rtf = stats.get("lockstep_real_time_factor", overall) if "lockstep_wall_s" in stats else overall
         summary = {
             "ok": exit_code == 0,
             "exit_code": exit_code,
@@ -298,9 +315,10 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False) -> R
             "min_altitude_m": alt[0],
             "max_altitude_m": alt[1],
             "wall_time_s": wall,
-            "real_time_factor": clock.t_s / wall if wall > 0 else None,
+            "real_time_factor": rtf,
+            "overall_real_time_factor": overall,
             "final": final,
-            "source": source.stats(),
+            "source": stats,
         }
         if sc.controller_kind == "builtin":
             summary.update(_builtin_summary(sc, summary, x0_ne, final))

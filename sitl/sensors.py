@@ -1,4 +1,8 @@
-"""Sensor models for the autopilot bridge: SI units in, SI units out (FRD body, NED earth).
+"""Sensor models for the autopilot bridge: SI units in, SI units out (NED earth).
+
+The inertial and magnetic sensors read in the autopilot's body frame ``A`` (its board), which is
+the vehicle's FRD frame ``B`` unless the vehicle file says otherwise (a tailsitter's PX4 flies in
+its hover frame): ``v_A = R(q_BA)^T v_B``, with ``q_BA`` the board's attitude in the vehicle.
 
 Each sensor channel, sampled every ``dt`` seconds, adds white noise and a bias that follows a
 first-order Gauss-Markov process, the model of PX4's Gazebo-classic plugins
@@ -160,7 +164,8 @@ SCHED_MAG, SCHED_BARO, SCHED_DIFF, SCHED_N = 0, 1, 2, 3
 # the suite's one flat float64 array (one argument to the compiled code instead of five):
 SU_FIELD = 0                              # 0..2  home WMM field, NED, tesla
 SU_HOME_ALT = 3                           # altitude MSL of the NED origin, m
-SU_MEAS = 4                               # M_N measurements
+SU_BOARD_Q = 4                            # 4..7  q_BA: the autopilot's body frame A in the vehicle's B
+SU_MEAS = 8                               # M_N measurements
 SU_SCHED = SU_MEAS + M_N                  # SCHED_N x 2 (period, next), µs (exact below 2^53)
 SU_NOISE = SU_SCHED + 2 * SCHED_N         # SUITE_ROWS x N_COLS noise table
 SU_N = SU_NOISE + SUITE_ROWS * N_COLS
@@ -185,10 +190,10 @@ def sample_suite(t_us: int, x: np.ndarray, out: np.ndarray, suite: np.ndarray, z
     into the suite's measurements (``SU_*``, ``M_*`` layouts); returns (next deviate index,
     ``SAMPLED_*`` bits).
 
-    * accelerometer: the specific force at the IMU, ``out[OUT_SF_B]``, m/s^2 FRD;
-      gyroscope: ``w_B``, rad/s; both saturate at their range (``ACCEL_RANGE_M_S2``,
-      ``GYRO_RANGE_RAD_S``);
-    * magnetometer: the home WMM field ``B_N`` rotated into the body, ``R(q_NB)^T B_N``, tesla;
+    * accelerometer: the specific force at the IMU, ``out[OUT_SF_B]``, m/s^2;
+      gyroscope: ``w_B``, rad/s; both in the board frame (``R(q_BA)^T v_B``) and saturating at
+      their range (``ACCEL_RANGE_M_S2``, ``GYRO_RANGE_RAD_S``);
+    * magnetometer: the home WMM field ``B_N`` rotated into the board, ``R(q_BA)^T R(q_NB)^T B_N``, tesla;
     * barometer: ISA static pressure (Pa) and temperature (K) at ``home_alt - down``, and the
       pressure altitude (m) of the measured pressure;
     * airspeed: pitot-static differential pressure along body x, ``0.5 rho u |u|`` (Pa, signed),
@@ -197,9 +202,11 @@ def sample_suite(t_us: int, x: np.ndarray, out: np.ndarray, suite: np.ndarray, z
     meas = suite[SU_MEAS:SU_MEAS + M_N]
     sched = suite[SU_SCHED:SU_NOISE].reshape((SCHED_N, 2))
     noise = suite[SU_NOISE:SU_N].reshape((SUITE_ROWS, N_COLS))
-    for k in range(3):
-        meas[M_ACCEL + k] = out[S.OUT_SF_B + k]
-        meas[M_GYRO + k] = x[S.I_W0 + k]
+    bw, bx, by, bz = suite[SU_BOARD_Q], suite[SU_BOARD_Q + 1], suite[SU_BOARD_Q + 2], suite[SU_BOARD_Q + 3]
+    meas[M_ACCEL], meas[M_ACCEL + 1], meas[M_ACCEL + 2] = rot_n2b(
+        bw, bx, by, bz, out[S.OUT_SF_B], out[S.OUT_SF_B + 1], out[S.OUT_SF_B + 2])
+    meas[M_GYRO], meas[M_GYRO + 1], meas[M_GYRO + 2] = rot_n2b(
+        bw, bx, by, bz, x[S.I_W0], x[S.I_W0 + 1], x[S.I_W0 + 2])
     iz = gauss_markov(noise, ROW_ACCEL, 6, meas, M_ACCEL, z, iz)
     for k in range(3):
         meas[M_ACCEL + k] = clip(meas[M_ACCEL + k], -ACCEL_RANGE_M_S2, ACCEL_RANGE_M_S2)
@@ -208,7 +215,7 @@ def sample_suite(t_us: int, x: np.ndarray, out: np.ndarray, suite: np.ndarray, z
     if due(sched, SCHED_MAG, t_us):
         m0, m1, m2 = rot_n2b(x[S.I_Q0], x[S.I_Q0 + 1], x[S.I_Q0 + 2], x[S.I_Q0 + 3],
                              suite[SU_FIELD], suite[SU_FIELD + 1], suite[SU_FIELD + 2])
-        meas[M_MAG], meas[M_MAG + 1], meas[M_MAG + 2] = m0, m1, m2
+        meas[M_MAG], meas[M_MAG + 1], meas[M_MAG + 2] = rot_n2b(bw, bx, by, bz, m0, m1, m2)
         iz = gauss_markov(noise, ROW_MAG, 3, meas, M_MAG, z, iz)
         sampled |= SAMPLED_MAG
     if due(sched, SCHED_BARO, t_us):
@@ -236,17 +243,20 @@ class SensorSuite:
     ``noise_on`` names the sensors with noise ("imu", "mag", "baro", "airspeed"); ``stream`` may be
     None when none has.  ``data`` is the flat array the compiled code works on (``SU_*``);
     ``meas``, ``sched`` and ``noise`` are views of it.  After :meth:`sample`, ``meas`` holds the
-    latest value of every sensor.
+    latest value of every sensor.  ``board_q_BA``: the autopilot's body frame in the vehicle's
+    (module docstring; identity: the vehicle's own FRD).
     """
 
     def __init__(self, field_ned_T: tuple[float, float, float], home_alt_msl_m: float, imu_dt_s: float,
                  mag_period_us: int, baro_period_us: int, diff_period_us: int,
-                 stream: NormalStream | None, noise_on: tuple[str, ...] = ()):
+                 stream: NormalStream | None, noise_on: tuple[str, ...] = (),
+                 board_q_BA: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)):
         if stream is None and noise_on:
             raise ValueError("noisy sensors need a NormalStream")
         self.data = np.zeros(SU_N)
         self.data[SU_FIELD:SU_FIELD + 3] = field_ned_T
         self.data[SU_HOME_ALT] = home_alt_msl_m
+        self.data[SU_BOARD_Q:SU_BOARD_Q + 4] = board_q_BA
         self.meas = self.data[SU_MEAS:SU_MEAS + M_N]
         self.sched = self.data[SU_SCHED:SU_NOISE].reshape(SCHED_N, 2)
         self.noise = self.data[SU_NOISE:SU_N].reshape(SUITE_ROWS, N_COLS)

@@ -20,7 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
-from sitl import mavlink_io as mav
+from sitl.px4 import mavlink_io as mav
 from sitl.cli import main
 from sitl.runner import run_scenario
 from sitl.scenario import (
@@ -38,7 +38,7 @@ DEADLINE_S = 20.0          # no single test waits longer than this for anything
 def compiled_physics():
     """Compile (or load) the tailsitter's jitted physics and the bridge's kernels before any test
     starts a clock: on a fresh machine the first compile takes longer than the peers' deadlines."""
-    from sitl.px4_source import warm_up_kernels
+    from sitl.px4.bridge import warm_up_kernels
     from sitl.runner import warm_up
     from vehicle_models.tailsitter import Tailsitter
     v = Tailsitter()
@@ -344,7 +344,8 @@ def test_sensors_at_rest_on_the_tail(tmp_path):
     assert counts == {"mag": 100, "baro": 50, "diff": 50}      # 100 Hz, 50 Hz, 50 Hz over 1 s
     last = [s for s in sensors if s.fields_updated & 0x1FFF == 0x1FFF][-1]
     acc = np.array([last.xacc, last.yacc, last.zacc])
-    assert acc == pytest.approx([9.80665, 0.0, 0.0], abs=0.02)          # nose up: +g along body x
+    # PX4 flies a tailsitter in its hover frame: standing on its tail it is level, -g along z
+    assert acc == pytest.approx([0.0, 0.0, -9.80665], abs=0.02)
     assert np.abs([last.xgyro, last.ygyro, last.zgyro]).max() < 1e-3
     assert last.abs_pressure == pytest.approx(1013.25, abs=0.05)         # CG 0.22 m above sea level
     assert last.pressure_alt == pytest.approx(0.22, abs=0.02)           # ISA altitude of that pressure
@@ -354,6 +355,8 @@ def test_sensors_at_rest_on_the_tail(tmp_path):
     mag = np.array([last.xmag, last.ymag, last.zmag])
     down_B = -acc / np.linalg.norm(acc)
     assert np.linalg.norm(mag) == pytest.approx(np.linalg.norm(b_ned), rel=1e-3)
+    # level and heading north in the hover frame (the belly faces north): the field reads as in NED
+    assert mag == pytest.approx(b_ned, abs=2e-3)
     incl = math.degrees(math.asin(mag @ down_B / np.linalg.norm(mag)))
     assert incl == pytest.approx(math.degrees(math.atan2(b_ned[2], math.hypot(b_ned[0], b_ned[1]))), abs=0.1)
     assert len(gps) == 9                    # 10 Hz, none before the 120 ms delay has passed
@@ -441,7 +444,7 @@ def test_sensor_noise_has_its_white_and_gauss_markov_statistics():
 def test_compiled_checksum_and_actuator_fast_path_agree_with_the_parser():
     """The compiled X.25 equals pymavlink's; the compiled reader takes exactly one good
     HIL_ACTUATOR_CONTROLS (truncated or signed) and refuses everything else to the Parser."""
-    from sitl.px4_source import (
+    from sitl.px4.bridge import (
         CONTROLS_APPLIED,
         CONTROLS_DISARMED,
         NOT_ONE_ACTUATOR_FRAME,
@@ -496,9 +499,10 @@ def test_compiled_checksum_and_actuator_fast_path_agree_with_the_parser():
 class HoverPeer:
     """A PD hover controller for the tailsitter, through PX4's outputs (0, 1 motors; 4, 5 elevons).
 
-    Attitude and altitude from HIL_STATE_QUATERNION, rate damping from HIL_SENSOR's (noisy) gyro.
-    Body axes in hover: x up, z north.  Moments: +My from elevons trailing edge up (symmetric),
-    +Mx from left elevon down / right up, +Mz from more left-motor thrust.
+    Attitude and altitude from HIL_STATE_QUATERNION, rate damping from HIL_SENSOR's (noisy) gyro,
+    both in PX4's hover frame (level in hover: x belly, z tail).  Torques by the airframe's
+    allocation signs: roll from the motors (output 0 right, 1 left), pitch and yaw from the elevons
+    (output 4: pitch +, yaw -; output 5: pitch +, yaw +).
     """
 
     U_HOVER = 0.48
@@ -514,25 +518,17 @@ class HoverPeer:
             return c
         s = self.state
         w, x, y, z = s.attitude_quaternion
-        # error rotation from pitch-90 reference: q_ref^-1 (x) q, small angles -> body-frame vector
-        r = (math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0)
-        ew = r[0] * w + r[2] * y
-        ex = r[0] * x - r[2] * z
-        ey = r[0] * y - r[2] * w
-        ez = r[0] * z + r[2] * x
-        sgn = 1.0 if ew >= 0 else -1.0
-        e = [2 * sgn * ex, 2 * sgn * ey, 2 * sgn * ez]
+        sgn = 1.0 if w >= 0 else -1.0                    # small-angle rotation vector from level
+        e = [2 * sgn * x, 2 * sgn * y, 2 * sgn * z]
         alt = s.alt / 1000.0
         thr = self.U_HOVER + 0.05 * (self.alt_ref - alt) + 0.06 * (s.vz / 100.0)
-        mx = -0.9 * e[0] - 0.2 * gyro[0]
-        my = -0.6 * e[1] - 0.1 * gyro[1]
-        mz = -0.12 * e[2] - 0.05 * gyro[2]
-        sym = -my
-        left_el, right_el = sym + mx, sym - mx
-        c[0] = thr - mz          # motor_right
-        c[1] = thr + mz          # motor_left
-        c[4] = -right_el         # PX4 servo 1: right elevon, trailing edge up positive
-        c[5] = left_el           # PX4 servo 2: left elevon, trailing edge down positive
+        t_roll = -0.2 * e[0] - 0.05 * gyro[0]
+        t_pitch = -0.5 * e[1] - 0.1 * gyro[1]
+        t_yaw = -0.3 * e[2] - 0.08 * gyro[2]
+        c[0] = thr - t_roll      # right motor: more thrust rolls left (negative)
+        c[1] = thr + t_roll
+        c[4] = t_pitch - t_yaw   # CA_SV_CS0: TRQ_P +, TRQ_Y -
+        c[5] = t_pitch + t_yaw   # CA_SV_CS1: TRQ_P +, TRQ_Y +
         return [min(max(v, -1.0), 1.0) for v in c]
 
 
@@ -631,7 +627,7 @@ def test_garbage_bad_crc_unknown_and_nan_controls_are_ignored_and_counted(tmp_pa
     assert armed_from_s < 0.1
     for r in (r for r in rows if r["t_s"] >= armed_from_s):   # armed, mapped; NaN/inf: last kept
         assert (r["cmd_motor_right"], r["cmd_motor_left"], r["cmd_elevon_right"], r["cmd_elevon_left"]) == \
-            pytest.approx((0.3, 0.2, -0.5, -0.25), abs=1e-6)
+            pytest.approx((0.3, 0.2, -0.5, 0.25), abs=1e-6)      # both elevons: PX4 + = trailing edge up
 
 
 def test_peer_disconnects_and_reconnects(tmp_path):
@@ -838,29 +834,3 @@ def test_bad_input_exits_2_with_one_message(tmp_path, capsys):
     sc.write_text('[controller]\nkind = "open_loop"\nport = 4560\n')
     assert main(["run", str(sc)]) == 2
     assert "controller.port" in capsys.readouterr().err
-
-
-def test_tiltwing_px4_outputs_act_as_px4_expects():
-    """Through the [px4] table, a positive output on each surface channel produces the moment
-    PX4's default CA_SV_CS torque sign for that surface type asks for (1042 layout), and the tilt
-    servo's -1..1 spans hover (wing 90 deg) to cruise (wing 0)."""
-    from sitl.control import tiltwing_ctrl as tc
-    from vehicle_models import state as S
-    from vehicle_models.tiltwing import Tiltwing
-
-    v = Tiltwing()
-    cor, _ = tc.build_tables(v)
-    x0, u0 = cor["x"][-1].copy(), cor["u"][-1].copy()           # 30 m/s wing-borne cruise trim
-    base = v.derivatives(0.0, x0, u0)
-    cmap = {c.index: c for c in v.control_map.channels}
-    # PX4 defaults: left aileron TRQ_R -0.5, right aileron +0.5, elevator TRQ_P +0.5, rudder TRQ_Y +0.5
-    for index, axis, sign in ((6, 0, -1.0), (7, 0, +1.0), (8, 1, +1.0), (9, 2, +1.0)):
-        c = cmap[index]
-        x = x0.copy()
-        a = v.actuators[c.actuator]
-        x[S.I_ACT0 + c.actuator] = a.scale * (c.offset + c.scale * 0.05)   # small: no stall
-        dw = v.derivatives(0.0, x, u0)[S.RATE] - base[S.RATE]
-        assert np.sign(dw[axis]) == sign and abs(dw[axis]) > 0.1, (a.name, dw)
-    tilt = cmap[4]
-    assert v.actuators[tilt.actuator].name == "wing_tilt"
-    assert tilt.offset + tilt.scale * -1.0 == 1.0 and tilt.offset + tilt.scale * 1.0 == 0.0

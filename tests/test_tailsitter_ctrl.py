@@ -79,10 +79,11 @@ def test_corridor_points_are_trims(tables):
 
 
 def test_no_level_equilibrium_in_the_transit_band(vehicle, tables):
-    # the reason for the transit points: at 8 m/s no wings-level steady flight exists
-    best = min(tc.solve_point(vehicle, 8.0, np.array(z0))[1]
-               for z0 in ([0.3, 0.5, -0.2], [0.8, 0.5, -0.5], [1.3, 0.5, -0.3]))
-    assert best > 0.1
+    # the reason for the transit points: at 8 m/s no wings-level steady flight with attached flow
+    # exists; the elevons can hold the stalled wing (a deep-stall equilibrium), above 14 deg
+    for z0 in ([0.1, 0.5, -0.1], [0.2, 0.5, -0.2], [0.3, 0.5, -0.2], [0.8, 0.5, -0.5], [1.3, 0.5, -0.3]):
+        z, r = tc.solve_point(vehicle, 8.0, np.array(z0))
+        assert r > 0.1 or z[0] > math.radians(14.0), (z, r)
 
 
 def test_all_closed_loop_poles_in_lhp(tables):

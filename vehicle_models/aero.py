@@ -10,8 +10,15 @@ Coefficients (per segment):
 * attached flow, ``CL_a = CLalpha sin(a_e) cos(a_e)``, ``CD_a = CD0 + k CL_a^2`` with
   ``a_e = a + tau delta`` (plain-flap effectiveness ``tau`` from thin-airfoil theory) and
   ``k = 1/(pi e AR)``;
-* separated flow (flat plate), ``CL_s = CD90 sin(a_e) cos(a_e)``, ``CD_s = CD0 + CD90 sin^2(a_e)``
-  (Hoerner; Khan & Nahon 2016, as PX4 SIH ``aero.hpp``);
+* separated flow (flat plate), ``CL_s = CD90 sin(a) cos(a)``, ``CD_s = CD0 + CD90 sin^2(a)``
+  (Hoerner; Khan & Nahon 2016, as PX4 SIH ``aero.hpp``), and the flap as a flat plate of its own:
+  its chord fraction ``E`` inclined at ``a + delta`` adds the normal force
+  ``dCN = CD90 E (sin(a + delta) - sin a)`` at the flap's mid-chord, ``(1 - E/2) c`` from the
+  leading edge.  Shifting the whole plate's angle by ``tau delta`` instead (PX4 SIH) makes a flap
+  powerless near 45 deg (``d(sin a cos a)/da = cos 2a = 0``) and puts its force at the plate's centre
+  of pressure, a fraction of the flap's moment arm; wind-tunnel sections with flaps keep their
+  control power through stall to 90 deg (Ostowari & Naik, NREL/TP-257-2559, 1985: NACA 44xx with
+  flaps, ``dCN`` 0.1-0.3 at 40-90 deg);
 * blend ``s = S(1/2 + (sin|a_w| - sin a_stall)/(4 w cos a_stall))`` with the C2 "smootherstep"
   ``S(t) = t^3 (6t^2 - 15t + 10)`` on [0, 1] (0 below, 1 above: fully attached flow for
   ``|a_w| < a_stall - 2w``, a flat plate above ``a_stall + 2w``, like ``(1 + tanh)/2`` of width
@@ -19,7 +26,8 @@ Coefficients (per segment):
   ``a_w`` (flow from the leading *or* the trailing edge), so reversed flow is handled too;
 * centre of pressure ``x_cp/c = 1/2 - cos(a)/4`` from the leading edge: 1/4 chord in attached
   flow, mid-chord at 90 deg, 3/4 chord (the aerodynamic quarter chord of the reversed section)
-  at 180 deg; flap hinge moment ``dCm = Cm_delta delta (1 - s)`` about the quarter chord.
+  at 180 deg; flap hinge moment ``dCm = Cm_delta delta (1 - s)`` about the quarter chord; the
+  separated flap increment ``s dCN`` at the flap's mid-chord.
 
 Everything is periodic in ``a`` and continuous, so a tailsitter in hover (segments in the
 slipstream at small angle, outboard strips at 90 deg) and in cruise use one model.
@@ -48,7 +56,8 @@ SEG_TAU = 17       # flap lift effectiveness d(a_e)/d(delta)
 SEG_CMD = 18       # flap pitching-moment slope dCm/d(delta), 1/rad
 SEG_FLAP = 19      # index of the flap actuator driving this segment, -1 for none
 SEG_PROP = 20      # index of the propeller whose slipstream covers it, -1 for none
-SEG_NCOL = 21
+SEG_FLAPC = 21     # flap chord fraction E (0: no flap)
+SEG_NCOL = 22
 
 
 @jit_inline
@@ -65,7 +74,8 @@ def smootherstep(t: float) -> float:
 def section_coefficients(sin_a: float, cos_a: float, sin_d: float, cos_d: float,
                          seg: np.ndarray, k: int) -> tuple[float, float, float, float]:
     """``(CL, CD, x_cp/c, 1 - s)`` of segment ``seg[k]`` at angle of attack ``a`` and effective
-    flap angle ``tau*delta``, both given as (sin, cos); ``1 - s`` is the attached-flow weight."""
+    flap angle ``tau*delta``, both given as (sin, cos); ``1 - s`` is the attached-flow weight.
+    The separated part is the unflapped plate (its flap increment: :func:`segment_wrench`)."""
     # a_e = a + tau*delta by angle addition (no atan2 on the hot path)
     se = sin_a * cos_d + cos_a * sin_d
     ce = cos_a * cos_d - sin_a * sin_d
@@ -75,8 +85,8 @@ def section_coefficients(sin_a: float, cos_a: float, sin_d: float, cos_d: float,
     s = smootherstep(0.5 + 0.25 * (abs(sin_a) - seg[k, SEG_SSTALL]) / seg[k, SEG_WSTALL])
     cl_a = seg[k, SEG_CLA] * sc
     cd_a = seg[k, SEG_CD0] + seg[k, SEG_KIND] * cl_a * cl_a
-    cl_s = seg[k, SEG_CD90] * sc
-    cd_s = seg[k, SEG_CD0] + seg[k, SEG_CD90] * se * se
+    cl_s = seg[k, SEG_CD90] * sin_a * cos_a
+    cd_s = seg[k, SEG_CD0] + seg[k, SEG_CD90] * sin_a * sin_a
     cl = (1.0 - s) * cl_a + s * cl_s
     cd = (1.0 - s) * cd_a + s * cd_s
     return cl, cd, 0.5 - 0.25 * cos_a, (1.0 - s)
@@ -84,15 +94,16 @@ def section_coefficients(sin_a: float, cos_a: float, sin_d: float, cos_d: float,
 
 @jit_inline
 def segment_wrench(seg: np.ndarray, k: int, vx: float, vy: float, vz: float, wx: float, wy: float, wz: float,
-                   rho: float, flap_rad: float, sin_d: float, cos_d: float, slip_m_s: float,
-                   ex: float, ey: float, ez: float
+                   rho: float, flap_rad: float, sin_d: float, cos_d: float, sin_f: float, cos_f: float,
+                   slip_m_s: float, ex: float, ey: float, ez: float
                    ) -> tuple[float, float, float, float, float, float]:
     """Force (N) and moment about the CG (N m), body FRD, of segment ``seg[k]``.
 
     ``v*`` is the CG's velocity relative to the air and ``w*`` the body rates (body frame);
     ``slip_m_s`` is the slipstream speed added along the propeller axis ``e*`` (the air moves
     aft, so the segment sees it as extra forward speed).  ``sin_d, cos_d`` are those of the
-    effective flap angle ``tau * flap_rad``, computed once per flap by the caller.
+    effective flap angle ``tau * flap_rad`` and ``sin_f, cos_f`` those of ``flap_rad`` itself,
+    computed once per flap by the caller.
     """
     rx, ry, rz = seg[k, SEG_R], seg[k, SEG_R + 1], seg[k, SEG_R + 2]
     ux = vx + wy * rz - wz * ry + slip_m_s * ex
@@ -119,10 +130,23 @@ def segment_wrench(seg: np.ndarray, k: int, vx: float, vy: float, vz: float, wx:
     # flap hinge moment about the span axis e_s = e_n x e_c (positive raises the leading edge)
     m_f = qs * seg[k, SEG_CHORD] * seg[k, SEG_CMD] * flap_rad * attached
     sx, sy, sz = ny * cz - nz * cy, nz * cx - nx * cz, nx * cy - ny * cx
-    return (fx, fy, fz,
-            py * fz - pz * fy + m_f * sx,
-            pz * fx - px * fz + m_f * sy,
-            px * fy - py * fx + m_f * sz)
+    mx = py * fz - pz * fy + m_f * sx
+    my = pz * fx - px * fz + m_f * sy
+    mz = px * fy - py * fx + m_f * sz
+    e = seg[k, SEG_FLAPC]
+    if e > 0.0 and attached < 1.0:
+        # separated flow: the flap as a flat plate at a + delta, normal force along -e_n at its mid-chord
+        dfn = -qs * (1.0 - attached) * seg[k, SEG_CD90] * e * ((sin_a * cos_f + cos_a * sin_f) - sin_a)
+        arm = (0.25 - (1.0 - 0.5 * e)) * seg[k, SEG_CHORD]
+        qx_, qy_, qz_ = rx + arm * cx, ry + arm * cy, rz + arm * cz
+        gx, gy, gz = dfn * nx, dfn * ny, dfn * nz
+        fx += gx
+        fy += gy
+        fz += gz
+        mx += qy_ * gz - qz_ * gy
+        my += qz_ * gx - qx_ * gz
+        mz += qx_ * gy - qy_ * gx
+    return fx, fy, fz, mx, my, mz
 
 
 def flap_theory(chord_ratio: float, cl_alpha_per_rad: float) -> tuple[float, float]:

@@ -80,13 +80,20 @@ def quat_derivative(w: float, a: float, b: float, c: float, p: float, qr: float,
 
 
 @jit
+def quat_mul_s(aw: float, ax: float, ay: float, az: float, bw: float, bx: float, by: float, bz: float
+               ) -> tuple[float, float, float, float]:
+    """Hamilton product ``a (x) b`` of scalar-first quaternions given as scalars (hot paths)."""
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+@jit
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a (x) b`` (scalar first): rotation ``b`` followed by ``a`` when used as q_NB."""
     out = np.empty(4)
-    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+    out[0], out[1], out[2], out[3] = quat_mul_s(a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3])
     return out
 
 

@@ -125,17 +125,18 @@ def _wrench(x, u, params, dx):
     d_l, d_r = x[a0 + 2], x[a0 + 3]
     sdl, cdl = math.sin(p[P_TAU_EL] * d_l), math.cos(p[P_TAU_EL] * d_l)
     sdr, cdr = math.sin(p[P_TAU_EL + 1] * d_r), math.cos(p[P_TAU_EL + 1] * d_r)
+    sfl, cfl, sfr, cfr = math.sin(d_l), math.cos(d_l), math.sin(d_r), math.cos(d_r)
     for k in range(seg.shape[0]):
         flap = seg[k, aero.SEG_FLAP]
         if flap < 0:
-            fl, sd, cd = 0.0, 0.0, 1.0
+            fl, sd, cd, sf, cf = 0.0, 0.0, 1.0, 0.0, 1.0
         elif flap == 0:
-            fl, sd, cd = d_l, sdl, cdl
+            fl, sd, cd, sf, cf = d_l, sdl, cdl, sfl, cfl
         else:
-            fl, sd, cd = d_r, sdr, cdr
+            fl, sd, cd, sf, cf = d_r, sdr, cdr, sfr, cfr
         pr = seg[k, aero.SEG_PROP]
         sl = 0.0 if pr < 0 else (slip0 if pr == 0 else slip1)
-        f = aero.segment_wrench(seg, k, vx, vy, vz, w0, w1, w2, rho, fl, sd, cd, sl, 1.0, 0.0, 0.0)
+        f = aero.segment_wrench(seg, k, vx, vy, vz, w0, w1, w2, rho, fl, sd, cd, sf, cf, sl, 1.0, 0.0, 0.0)
         fx += f[0]
         fy += f[1]
         fz += f[2]
@@ -328,6 +329,7 @@ class Tailsitter(Vehicle):
         tau, cmd = aero.flap_theory(fc, cla) if fc > 0 else (0.0, 0.0)
         row[aero.SEG_TAU] = tau
         row[aero.SEG_CMD] = cmd
+        row[aero.SEG_FLAPC] = fc
         row[aero.SEG_FLAP] = {"none": -1, "elevon_left": 0, "elevon_right": 1}[flap]
         slip = r.str(k + "slipstream")
         if slip not in ("none", "motor_left", "motor_right"):

@@ -10,6 +10,7 @@ A vehicle module provides three jitted functions of the same shape (python-contr
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -19,7 +20,7 @@ import numpy as np
 from . import state as S
 from .contact import static_sink_m
 from .errors import ConfigError
-from .frames import rot_b2n
+from .frames import euler_to_quat, rot_b2n
 from .params import ParamReader
 
 N_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls[]
@@ -53,9 +54,13 @@ class ControlChannel:
 
 @dataclass(frozen=True)
 class ControlMap:
-    """Autopilot outputs -> normalised actuator commands (the vehicle file's ``[px4]`` table)."""
+    """Autopilot outputs -> normalised actuator commands (the vehicle file's ``[px4]`` table), and
+    the autopilot's body frame."""
     airframe: str       # the PX4 airframe whose outputs this follows
     channels: tuple[ControlChannel, ...]
+    #: q_BA: the autopilot's body frame A as a rotation of the vehicle's FRD frame B (v_B = R(q_BA) v_A);
+    #: identity unless the autopilot flies the vehicle in another frame (a PX4 tailsitter: its hover frame)
+    board_q_BA: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
 
 def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: str = "px4") -> ControlMap | None:
@@ -63,13 +68,21 @@ def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: st
 
     Each row: ``actuator = "<name>"``, ``control_index_nd`` (0..15), ``scale_nd`` (non-zero,
     |scale| <= 10) and optionally ``offset_nd``: ``command = offset + scale * control``.
-    Every actuator may appear once; unmapped actuators stay at zero command.
+    Every actuator may appear once; unmapped actuators stay at zero command.  Optional
+    ``body_frame_euler_deg`` (roll, pitch, yaw, ZYX): the autopilot's body axes as the vehicle's
+    rotated by these angles (a PX4 tailsitter's hover frame is the wing's pitched by -90 deg).
     """
     n = r.count(f"{prefix}.output")
     if n == 0:
         return None
     names = [a.name for a in actuators]
     airframe = r.str(f"{prefix}.airframe")
+    board = (1.0, 0.0, 0.0, 0.0)
+    if f"{prefix}.body_frame_euler_deg" in r.values:
+        roll, pitch, yaw = r.vec(f"{prefix}.body_frame_euler_deg", 3)
+        if not all(-180.0 <= a <= 180.0 for a in (roll, pitch, yaw)):
+            raise ConfigError(r.path, f"{prefix}.body_frame_euler_deg", "three angles in -180..180 deg")
+        board = tuple(float(c) for c in euler_to_quat(math.radians(roll), math.radians(pitch), math.radians(yaw)))
     channels, used_idx, used_act = [], set(), set()
     for i in range(n):
         k = f"{prefix}.output[{i}]."
@@ -86,7 +99,7 @@ def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: st
         used_idx.add(int(idx))
         used_act.add(name)
         channels.append(ControlChannel(int(idx), names.index(name), scale, offset))
-    return ControlMap(airframe, tuple(channels))
+    return ControlMap(airframe, tuple(channels), board)
 
 
 class Vehicle:

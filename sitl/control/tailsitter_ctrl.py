@@ -12,14 +12,13 @@ symmetry), solved by ``scipy.optimize.least_squares`` by continuation in speed (
 
 Level flight is then 3 equations in 3 unknowns, so the points are isolated, not a family (at
 13 m/s there are two, the attached-flow one at 9.1 deg is taken: the wing-borne branch is
-continued downwards from 20 m/s starting at 0.1 rad).  The extra condition is needed where there
-is *no* level solution: with this vehicle (tailsitter.toml as of this writing) steady wings-level
-flight does not exist between about 3.5 and 12.3 m/s (residual > 1 at 5-10 m/s), because at the
-angles of attack that would carry the weight (20-80 deg, wing stalled) the stalled wing's
-nose-down moment (centre of pressure moving aft towards mid-chord, 6 % static margin) exceeds
-what the elevons (flap effect fading with stall) can balance, and where the elevons can balance
-it the stalled wing cannot lift the weight.  Between ``v_lo`` (3 m/s, last hover-branch
-equilibrium) and ``v_hi`` (13 m/s, first wing-borne grid point) the corridor therefore has two
+continued downwards from 20 m/s starting at 0.1 rad, and ends at the wing's 14 deg stall angle).
+Between hover and the wing-borne branch the only level equilibria hold the wing stalled (angle
+of attack 20-65 deg at 4-13 m/s, the elevons, still effective in separated flow
+(:mod:`vehicle_models.aero`), balancing the stalled wing's nose-down moment), slow and
+drag-heavy, and the branch they form ends in a jump to the attached-flow one.  The corridor does
+not use them: the hover branch stops at ``v_lo_max`` (3 m/s), and between ``v_lo`` (3 m/s) and
+``v_hi`` (13 m/s, first wing-borne grid point) the corridor has two
 branches of *transit points*, exact solutions (residual < 1e-10) of straight flight with a set
 path acceleration ``a`` and flight-path angle ``gamma`` (``dv_N/dt = a (cos gamma, 0, -sin
 gamma)``, ``dw_B/dt = 0``):
@@ -142,7 +141,7 @@ def gamma_back(V: float, v_back: float, v_full: float, gamma_full: float) -> flo
 def trim_corridor(vehicle, v_max: float = 20.0, dv: float = 1.0, altitude_m: float = 100.0,
                   a_front: float = 6.0, a_back: float = -1.5, v_back: float = 17.0,
                   v_full: float = 7.0, gamma_full: float = math.radians(60.0),
-                  a_back_low: float = -1.5, tol: float = 1e-10) -> dict[str, np.ndarray]:
+                  a_back_low: float = -1.5, tol: float = 1e-10, v_lo_max: float = 3.0) -> dict[str, np.ndarray]:
     """Two corridors on one speed grid (see the module doc), as arrays indexed ``[branch, i]``
     with branch 0 = up (front transition) and 1 = down (back transition):
 
@@ -159,22 +158,31 @@ def trim_corridor(vehicle, v_max: float = 20.0, dv: float = 1.0, altitude_m: flo
         pitch[b, i], resid[b, i], kind[b, i], acc[b, i], gam[b, i] = z[0], r, k, a, g
         u[b, i] = (z[1], z[1], z[2], z[2])
 
-    # hover branch, upwards from hover while level equilibria exist
+    # hover branch, upwards from hover while level equilibria exist, up to v_lo_max: the level
+    # equilibria beyond it, where they exist, hold the wing stalled (angle of attack 20-65 deg,
+    # the elevons balancing its nose-down moment) and end in a jump to the attached-flow branch;
+    # the corridor accelerates through that band instead
     z = np.array([0.5 * math.pi, 0.5, 0.0])
     i_lo = 0
     for i, V in enumerate(speeds):
+        if V > v_lo_max:
+            break
         zs, r = _best(vehicle, V, [z], altitude_m)
         if r > tol:
             break
         put(0, i, zs, r, 0)
         put(1, i, zs, r, 0)
         z, i_lo = zs, i
-    # wing-borne branch, downwards from v_max (attached flow, small angle of attack)
+    # wing-borne branch, downwards from v_max (attached flow, small angle of attack); it ends at
+    # the wing's stall angle: below it the elevons can also hold the stalled wing level (a
+    # deep-stall equilibrium, high drag), which is no cruise point
+    from vehicle_models import aero
+    a_stall = math.asin(float(np.min(vehicle.params[1][:, aero.SEG_SSTALL])))
     z = np.array([0.1, 0.9, 0.0])
     i_hi = n - 1
     for i in range(n - 1, i_lo, -1):
         zs, r = _best(vehicle, speeds[i], [z], altitude_m)
-        if r > tol:
+        if r > tol or zs[0] > a_stall:
             break
         put(0, i, zs, r, 0)
         put(1, i, zs, r, 0)

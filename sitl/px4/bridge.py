@@ -34,13 +34,14 @@ import numpy as np
 from vehicle_models import ConfigError, Vehicle
 from vehicle_models import state as S
 from vehicle_models.atmosphere import RHO0_KG_M3
+from vehicle_models.frames import quat_mul_s, rot_n2b
 from vehicle_models.jit import jit, jit_inline
 
 from . import mavlink_io as mav
-from .clock import US_PER_S
-from .controllers import SourceError
-from .scenario import ExternalConfig, Scenario
-from .sensors import (
+from ..clock import US_PER_S
+from ..controllers import SourceError, SourceFinished
+from ..scenario import ExternalConfig, Scenario
+from ..sensors import (
     GPS_EPH_M,
     GPS_EPV_M,
     GPS_SATELLITES,
@@ -55,6 +56,7 @@ from .sensors import (
     SAMPLED_BARO,
     SAMPLED_DIFF,
     SAMPLED_MAG,
+    SU_BOARD_Q,
     SU_HOME_ALT,
     SU_MEAS,
     SUITE_DEVIATES,
@@ -67,7 +69,7 @@ from .sensors import (
     sample_suite,
     wmm_field_ned_T,
 )
-from .transport import TcpServer, UdpPeer
+from ..transport import TcpServer, UdpPeer
 
 # sensor rates (Gazebo-classic's; the airspeed at 50 Hz, above PX4's 10 Hz minimum)
 MAG_PERIOD_US = 10_000
@@ -115,11 +117,16 @@ def _exchange_frames(t_us, x, out, suite, z, iz, buf, seq, system_id, component_
         lat, lon, alt = flat_earth_geodetic(home_lat_deg, home_lon_deg, suite[SU_HOME_ALT], x[0], x[1], x[2])
         tas = out[S.OUT_AIRSPEED]
         ias = tas * math.sqrt(out[S.OUT_RHO] / RHO0_KG_M3)
-        q0, w0, sf = S.I_Q0, S.I_W0, S.OUT_SF_B
+        q0, w0, sf, b = S.I_Q0, S.I_W0, S.OUT_SF_B, SU_BOARD_Q
+        bw, bx, by, bz = suite[b], suite[b + 1], suite[b + 2], suite[b + 3]
+        # ground truth in the autopilot's body frame A, as its sensors: q_NA = q_NB (x) q_BA
+        qw, qx, qy, qz = quat_mul_s(x[q0], x[q0 + 1], x[q0 + 2], x[q0 + 3], bw, bx, by, bz)
+        p, q, r = rot_n2b(bw, bx, by, bz, x[w0], x[w0 + 1], x[w0 + 2])
+        ax, ay, az = rot_n2b(bw, bx, by, bz, out[sf], out[sf + 1], out[sf + 2])
         n += mav.hil_state_quaternion_into(buf, n, seq + 1, system_id, component_id, t_us,
-                                           x[q0], x[q0 + 1], x[q0 + 2], x[q0 + 3], x[w0], x[w0 + 1], x[w0 + 2],
+                                           qw, qx, qy, qz, p, q, r,
                                            lat, lon, alt, x[S.I_V0], x[S.I_V0 + 1], x[S.I_V0 + 2], ias, tas,
-                                           out[sf], out[sf + 1], out[sf + 2])
+                                           ax, ay, az)
     return n, iz
 
 
@@ -211,6 +218,13 @@ class _Every:
 class Px4LockstepSource:
     """:class:`~sitl.controllers.ActuatorSource` driven by PX4 (or anything speaking its protocol)."""
 
+    #: set by whoever is shutting the autopilot down: its disconnect (or, over UDP, its silence)
+    #: then ends the run as a completed one instead of being waited for or failed
+    stopping: bool = False
+    #: None, or a callable returning None while the autopilot process lives and a description of
+    #: its exit once it has gone (a launcher's; checked whenever a wait for the autopilot times out)
+    peer_exit: Callable[[], str | None] | None = None
+
     def __init__(self, vehicle: Vehicle, sc: Scenario, rng: np.random.Generator,
                  warn: Callable[[str], None] = _stderr):
         cfg: ExternalConfig = sc.external
@@ -228,7 +242,7 @@ class Px4LockstepSource:
         dt = self.exchange_us / US_PER_S
         field = wmm_field_ned_T(sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m, GPS_EPOCH_DECIMAL_YEAR)
         self.suite = SensorSuite(field, sc.home_alt_msl_m, dt, MAG_PERIOD_US, BARO_PERIOD_US, DIFF_PERIOD_US,
-                                 self.stream, tuple(cfg.noise))
+                                 self.stream, tuple(cfg.noise), vehicle.control_map.board_q_BA)
         self.gps = Gps(self.home, GPS_PERIOD_US / US_PER_S, cfg.gps_delay_s, dt,
                        self.stream if "gps" in cfg.noise else None)
         u_idle = vehicle.command_vector({})
@@ -255,19 +269,37 @@ class Px4LockstepSource:
                                      "lockstep_starts", "reply_timeouts", "bad_controls", "commands",
                                      "unhandled_msgs", "heartbeats_received", "stale_replies"), 0)
         self.lockstep_start_exchange: int | None = None
-        self.lockstep_wall = [0.0, 0.0]     # perf_counter at the first lockstep exchange and the last
+        # wall time of lockstep only: the sum of the intervals between consecutive lockstep
+        # exchanges (connection waits, PX4's boot and reconnections are counted apart)
+        self.lockstep_wall_s = 0.0
+        self.lockstep_intervals = 0
+        self._lockstep_last: float | None = None
+        self.connect_wait_s = 0.0
+        self.freewheel_wall_s = 0.0
         self.warnings: dict[str, int] = {}
 
     # --- ActuatorSource --------------------------------------------------------------------
     def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
         """Wait for the autopilot to connect (TCP), then start freewheeling."""
-        if self.transport.kind == "tcp" and self.cfg.port == 0:     # nobody else can tell PX4 the port
-            print(f"vtol-sitl: listening on TCP {self._where()}", file=sys.stderr, flush=True)
-        if not self.transport.wait_connected(self.cfg.connect_timeout_s):
-            raise SourceError(f"no autopilot connected to TCP {self._where()} within "
-                              f"{self.cfg.connect_timeout_s:g} s (start PX4 with simulator_mavlink)")
+        t0 = time.perf_counter()
+        deadline = t0 + self.cfg.connect_timeout_s
+        while not self.transport.wait_connected(min(0.25, max(deadline - time.perf_counter(), 0.0))):
+            self._check_peer("waiting for it to connect")
+            if time.perf_counter() >= deadline:
+                raise SourceError(f"no autopilot connected to TCP {self._where()} within "
+                                  f"{self.cfg.connect_timeout_s:g} s (start PX4 with simulator_mavlink)")
         self.wall_next = self.freewheel_since = time.perf_counter()
+        self.connect_wait_s += self.freewheel_since - t0
         return self.u
+
+    def _check_peer(self, doing: str) -> None:
+        """Fail at once if the autopilot's process has exited (rather than wait out a timeout)."""
+        gone = self.peer_exit() if self.peer_exit is not None else None
+        if gone is None:
+            return
+        if self.stopping and self.counts["lockstep_starts"]:
+            raise SourceFinished(f"the autopilot was shut down ({gone})")
+        raise SourceError(f"{gone}, {doing}")
 
     def update(self, t_us: int, x: np.ndarray) -> np.ndarray:
         """Send this exchange's sensors; in lockstep, wait for the reply (see module docstring)."""
@@ -279,10 +311,16 @@ class Px4LockstepSource:
             self.counts["lockstep_exchanges"] += 1
             self._await_reply(t_us)
             self._pace()
-            self.lockstep_wall[1] = time.perf_counter()
+            now = time.perf_counter()
+            if self._lockstep_last is not None:
+                self.lockstep_wall_s += now - self._lockstep_last
+                self.lockstep_intervals += 1
+            self._lockstep_last = now
         else:
             self.counts["freewheel_exchanges"] += 1
+            t0 = time.perf_counter()
             self._freewheel(t_us)
+            self.freewheel_wall_s += time.perf_counter() - t0
         return self.u
 
     def close(self) -> None:
@@ -296,7 +334,11 @@ class Px4LockstepSource:
                 "frames_received": p.frames, "connections": self.transport.connections,
                 "disconnects": self.transport.disconnects,
                 "hil_state_interval_us": self.hil_state_interval_us, "warnings": dict(self.warnings),
-                "lockstep_wall_s": self.lockstep_wall[1] - self.lockstep_wall[0]}
+                "lockstep_wall_s": self.lockstep_wall_s,
+                "lockstep_simulated_s": self.lockstep_intervals * self.exchange_us / US_PER_S,
+                "lockstep_real_time_factor": (self.lockstep_intervals * self.exchange_us / US_PER_S
+                                              / self.lockstep_wall_s if self.lockstep_wall_s > 0 else None),
+                "connect_wait_s": self.connect_wait_s, "freewheel_wall_s": self.freewheel_wall_s}
 
     # --- sensors ---------------------------------------------------------------------------
     def _reset_schedules(self) -> None:
@@ -420,6 +462,9 @@ class Px4LockstepSource:
         self.consecutive_timeouts += 1
         n = self.consecutive_timeouts
         where = f"exchange {self.exchanges} (t = {t_us / US_PER_S:.3f} s, HIL_SENSOR time_usec {t_us})"
+        self._check_peer(f"waiting for HIL_ACTUATOR_CONTROLS at {where}")
+        if self.stopping:
+            raise SourceFinished(f"the autopilot stopped answering while being shut down, at {where}")
         if n >= self.cfg.max_timeouts:
             raise SourceError(f"no HIL_ACTUATOR_CONTROLS from the autopilot after {n} consecutive waits of "
                               f"{self.cfg.reply_timeout_s:g} s; last waited at {where}")
@@ -439,9 +484,9 @@ class Px4LockstepSource:
                 self.counts["lockstep_starts"] += 1
                 if self.lockstep_start_exchange is None:
                     self.lockstep_start_exchange = self.exchanges
-                    self.lockstep_wall = [time.perf_counter()] * 2
                 return
             if now - self.freewheel_since > self.cfg.boot_timeout_s:
+                self._check_peer("booting")
                 raise SourceError(f"no HIL_ACTUATOR_CONTROLS from the autopilot within {self.cfg.boot_timeout_s:g} s "
                                   f"of sending sensors ({self._freewheel_count()}); is PX4 running with a "
                                   "simulator airframe whose outputs (PWM_MAIN_FUNC*) are configured?")
@@ -477,13 +522,32 @@ class Px4LockstepSource:
             self.wall_next = now
 
     def _reconnect(self, t_us: int) -> None:
+        """The autopilot closed the connection: wait for it to come back (a restarted PX4).
+
+        Being shut down (``stopping``), or not coming back after having flown, ends the run as a
+        completed one (stopping PX4 is how a run ends); a connection lost before lockstep ever
+        began fails it."""
+        self._lockstep_last = None
+        at = f"at t = {t_us / US_PER_S:.3f} s"
+        if self.stopping:
+            raise SourceFinished(f"the autopilot was shut down and closed its connection {at}")
+        self._check_peer(f"having disconnected {at}")
         budget = self.cfg.reply_timeout_s * self.cfg.max_timeouts
-        self._warn("disconnect", f"autopilot disconnected at t = {t_us / US_PER_S:.3f} s; waiting up to "
+        self._warn("disconnect", f"autopilot disconnected {at}; waiting up to "
                                  f"{budget:g} s for a new connection on TCP {self._where()}")
-        if not self.transport.wait_connected(budget):
-            raise SourceError(f"autopilot disconnected and did not reconnect within {budget:g} s while "
-                              f"waiting for HIL_ACTUATOR_CONTROLS at exchange {self.exchanges + 1} "
-                              f"(t = {t_us / US_PER_S:.3f} s)")
+        t0 = time.perf_counter()
+        while not self.transport.wait_connected(min(0.25, max(t0 + budget - time.perf_counter(), 0.0))):
+            if self.stopping:
+                raise SourceFinished(f"the autopilot was shut down and closed its connection {at}")
+            self._check_peer(f"having disconnected {at}")
+            if time.perf_counter() - t0 >= budget:
+                if self.counts["lockstep_starts"]:
+                    raise SourceFinished(f"the autopilot closed its connection {at} and did not reconnect "
+                                         f"within {budget:g} s: run ended")
+                raise SourceError(f"autopilot disconnected and did not reconnect within {budget:g} s while "
+                                  f"waiting for HIL_ACTUATOR_CONTROLS at exchange {self.exchanges + 1} "
+                                  f"(t = {t_us / US_PER_S:.3f} s)")
+        self.connect_wait_s += time.perf_counter() - t0
         self.parser.reset()
         self.lockstep = False
         self.consecutive_timeouts = 0
@@ -495,6 +559,10 @@ class Px4LockstepSource:
         self.warnings[kind] = n
         if n <= _WARN_FIRST:
             self.warn_fn(msg + (" (further warnings of this kind are counted, not printed)" if n == _WARN_FIRST else ""))
+
+    def where(self) -> str:
+        """``host:port`` of the transport: where it listens (TCP) or sends (UDP)."""
+        return self._where()
 
     def _where(self) -> str:
         host, port = self.transport.address if self.transport.kind == "tcp" else self.transport.remote
