@@ -404,8 +404,10 @@ def _finish(opts: FlyOptions, flight: Flight, px4, res) -> int:
         code, message = 130, "interrupted before the flight began"
     else:
         code, message = res.exit_code, res.message
-        if code == 0 and flight.interrupted and not asked_only:
-            code, message = 130, f"interrupted (Ctrl-C) at t = {flight.t_sim:.1f} s: {message}"
+        if code == 0 and flight.interrupted:
+            message = f"interrupted (Ctrl-C) at t = {flight.t_sim:.1f} s; {message}"
+            if not asked_only:
+                code = 130
         elif code == 0 and not verdict["ok"]:
             code = 1
             failed = [c["name"] + (f" ({c.get('detail')})" if c.get("detail") else "")

@@ -280,7 +280,8 @@ def test_resting_on_ground_60_s():
     assert np.max(np.abs(x[S.VEL])) < 1e-6 and np.max(np.abs(x[S.RATE])) < 1e-6, x
     assert gain < 1e-9 and gain_nospring < 1e-9, (gain, gain_nospring)
     assert np.max(np.abs(x[S.QUAT] - x0[S.QUAT])) < 1e-9
-    assert np.all(contact_depths(veh, x) > 0)     # still standing on its four legs
+    d = contact_depths(veh, x)
+    assert np.all(d[:4] > 0) and np.all(d[4:] < -0.05)     # still standing on its four legs, only on them
 
 
 @pytest.fixture(scope="module")
@@ -353,3 +354,24 @@ def test_pressure_altitude_inverts_isa_across_the_tropopause():
     for h in np.linspace(-900.0, 19_000.0, 59):
         assert pressure_altitude_m(isa(h)[1]) == pytest.approx(h, abs=1e-6)
     assert pressure_altitude_m(101325.0) == 0.0 and isa(0.0)[1] == 101325.0
+
+
+@pytest.mark.parametrize("name,euler_deg", [("tailsitter", (0.0, 0.0, 0.0)), ("tailsitter", (0.0, -80.0, 0.0)),
+                                            ("tailsitter", (90.0, 0.0, 0.0)), ("tiltwing", (180.0, 0.0, 0.0)),
+                                            ("tiltwing", (0.0, -60.0, 0.0)), ("tiltwing", (90.0, 0.0, 0.0))])
+def test_the_whole_airframe_touches_the_ground(name, euler_deg):
+    """Dropped from 0.5 m in an attitude no leg supports (belly down, nose in, on a wing tip, upside
+    down), motors off: it comes to rest with its CG above the ground, on the airframe's own points."""
+    from vehicle_models import load_vehicle
+    from vehicle_models.frames import euler_to_quat, rot_b2n
+    veh = load_vehicle(name)
+    u = veh.command_vector({})
+    q = euler_to_quat(*(math.radians(a) for a in euler_deg))
+    lowest = max(rot_b2n(*q, *p)[2] for p in veh.contact_points_B)
+    x = veh.initial_state((0.0, 0.0, -lowest - 0.5), q, actuator_states=veh.steady_actuator_states(u))
+    for _ in range(400):                                   # 4 s
+        veh.step(x, u, DT, 10)
+    assert -x[2] > 0.01, f"CG {x[2]:.3f} m below the ground"
+    assert np.abs(x[S.VEL]).max() < 0.05 and np.abs(x[S.RATE]).max() < 0.2
+    R = np.array([rot_b2n(*x[S.QUAT], *p) for p in veh.contact_points_B])
+    assert (R[:, 2] + x[2]).max() < 0.01                   # no point more than 1 cm into the ground

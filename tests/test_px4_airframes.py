@@ -196,3 +196,45 @@ def test_tilt_servos_span_the_airframes_angles():
             assert ours_deg == pytest.approx(90.0 - px4_deg, abs=0.05), (a.name, out)
         seen.add(a.name)
     assert seen == {"wing_tilt", "canard_tilt"}
+
+
+# --- the airframes' figures against the vehicles' physics (sitl.px4.derive) ---------------------------
+@pytest.fixture(scope="module", params=VEHICLES)
+def derived(request):
+    from sitl.px4.derive import Airframe
+    return Airframe(request.param)
+
+
+def test_airframe_thrust_model_and_hover_thrust_are_the_vehicles(derived):
+    p = derived.params
+    rotors, fac, worst = derived.rotors()
+    # PX4's thrust model (1 - f) u + f u^2 fits the rotors' static thrust, with the airframe's f
+    assert worst < 0.02 and p["THR_MDL_FAC"] == pytest.approx(fac, abs=0.1)
+    # the collective thrust PX4 asks for in hover is what holds the vehicle up
+    assert p["MPC_THR_HOVER"] == pytest.approx(derived.hover_thrust(rotors), abs=0.01)
+    for r in rotors:
+        assert 0.2 < r.hover_output < 0.8          # hover leaves control margin on every rotor
+
+
+def test_airframe_airspeeds_all_have_a_level_trim_in_its_throttle_band(derived):
+    """Every airspeed PX4 may fly wing-borne (the transition's, FW_AIRSPD_MIN..MAX) has a level
+    trim with the fixed-wing outputs, its throttle inside FW_THR_MIN..MAX and the pitch servo
+    inside its travel; FW_THR_TRIM / ASPD_MIN / ASPD_MAX are the trims' throttles."""
+    p = derived.params
+    lo, hi = p["FW_AIRSPD_MIN"], p["FW_AIRSPD_MAX"]
+    speeds = sorted({p["VT_ARSP_TRANS"], lo, p["FW_AIRSPD_TRIM"], hi, 0.5 * (lo + hi)})
+    trims = {}
+    guess = (0.05, 0.6, 0.0)
+    for V in speeds:
+        t = derived.fw_trim(V, guess)
+        assert t.residual < 1e-6, f"no level trim at {V} m/s"
+        assert p.get("FW_THR_MIN", 0.0) - 0.01 <= t.px4_throttle <= p.get("FW_THR_MAX", 1.0), V
+        assert abs(t.pitch_servo_output) < 0.9, V
+        trims[V] = t
+        guess = (math.radians(t.pitch_deg), t.motor_output, t.pitch_servo_output)
+    assert p["FW_THR_TRIM"] == pytest.approx(trims[p["FW_AIRSPD_TRIM"]].px4_throttle, abs=0.02)
+    assert p["FW_THR_ASPD_MIN"] == pytest.approx(trims[lo].px4_throttle, abs=0.02)
+    assert p["FW_THR_ASPD_MAX"] == pytest.approx(trims[hi].px4_throttle, abs=0.02)
+    # faster needs more throttle and less pitch: the trims are on the front side of the drag curve
+    ts = [trims[V] for V in speeds]
+    assert all(a.px4_throttle < b.px4_throttle and a.pitch_deg > b.pitch_deg for a, b in zip(ts, ts[1:]))

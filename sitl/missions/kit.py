@@ -25,6 +25,7 @@ import os
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -164,17 +165,38 @@ class Vehicle:
         self.wait(lambda: self.time_s() >= t_end, duration_s + 1.0, f"sleeping {duration_s:g} s")
 
     def command_int(self, command: int, params: tuple[float, ...], x: int = 0, y: int = 0, z: float = 0.0,
-                    frame: int = 6) -> int:
-        """A COMMAND_INT to the autopilot; returns MAV_RESULT (0 accepted).  ``frame`` 6: global, relative alt."""
+                    frame: int = 6, tries: int = 4, ack_wait_s: float = 1.0) -> int:
+        """A COMMAND_INT to the autopilot, for commands MAVSDK's plugins do not have; returns its
+        COMMAND_ACK's MAV_RESULT (0 accepted) or -1 when none came.  ``frame`` 6: global, relative
+        altitude; 0: global, AMSL.  Sent as a message and the ack watched for (MAVSDK's own command
+        sender does not take acks of commands it did not send through a plugin)."""
+        import threading
+
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
+        params = tuple(0.0 if math.isnan(p) else float(p) for p in params)    # JSON has no NaN
         fields = {"target_system": self.system_id, "target_component": 1, "frame": frame, "command": command,
                   "current": 0, "autocontinue": 0, "param1": params[0], "param2": params[1], "param3": params[2],
                   "param4": params[3], "x": int(x), "y": int(y), "z": float(z)}
-        ack = self.direct.send_command(MavlinkMessage("COMMAND_INT", 0, 0, self.system_id, 1, json.dumps(fields)))
+        got = threading.Event()
+        result = [-1]
+
+        def on_ack(msg, _ud):
+            try:
+                ack = json.loads(msg.fields_json)
+            except ValueError:
+                return
+            if int(ack.get("command", -1)) == command and int(ack.get("result", 5)) != 5:   # 5: in progress
+                result[0] = int(ack.get("result", -1))
+                got.set()
+        handle = self.direct.subscribe_message("COMMAND_ACK", on_ack)
         try:
-            return int(json.loads(ack.fields_json).get("result", -1))
-        except ValueError:
-            return -1
+            for _ in range(tries):
+                self.direct.send_message(MavlinkMessage("COMMAND_INT", 0, 0, self.system_id, 1, json.dumps(fields)))
+                if got.wait(ack_wait_s):
+                    break
+        finally:
+            self.direct.unsubscribe_message(handle)
+        return result[0]
 
     def wait_ready(self, timeout_s: float = 120.0) -> float:
         """Health all ok (estimates good, armable) and home set."""
@@ -283,3 +305,110 @@ def altitude_lost_m(samples: list[Sample]) -> float:
     if not samples:
         return math.nan
     return max(samples[0].rel_alt_m - min(s.rel_alt_m for s in samples), 0.0)
+
+
+TRANSITION_LOSS_M = 5.0
+AFTER_TRANSITION_S = 5.0
+
+
+def transition_losses(samples: list[Sample]) -> list[tuple[str, float, float]]:
+    """(kind, start time s, altitude lost m) for every transition in the samples: from the first
+    sample in ``TRANSITION_TO_FW`` / ``TRANSITION_TO_MC`` until 5 s after the last one, or until the
+    autopilot reports a landing (landed state ``LANDING``: a descent it was asked for, as in PX4's
+    RTL landing right after its back transition) if that comes first after the transition."""
+    out = []
+    i = 0
+    while i < len(samples):
+        s = samples[i]
+        if s.vtol in ("TRANSITION_TO_FW", "TRANSITION_TO_MC"):
+            j = i
+            while j < len(samples) and samples[j].vtol == s.vtol:
+                j += 1
+            t_end = samples[j - 1].t_s + AFTER_TRANSITION_S
+            window = samples[i:j]
+            for x in samples[j:]:
+                if x.t_s > t_end or x.landed == "LANDING":
+                    break
+                window.append(x)
+            out.append((s.vtol, s.t_s, altitude_lost_m(window)))
+            i = j
+        else:
+            i += 1
+    return out
+
+
+def check_transitions(verdict: Verdict, samples: list[Sample], expect: tuple[str, ...] = ()) -> None:
+    """Altitude lost in each transition at most 5 m; ``expect``: kinds that must have been seen."""
+    seen = transition_losses(samples)
+    for kind in expect:
+        if not any(k == kind for k, _, _ in seen):
+            verdict.check(f"a {_TRANSITION_NAME[kind]} transition", False, detail="none seen")
+    for kind, t, loss in seen:
+        ok = math.isfinite(loss) and loss <= TRANSITION_LOSS_M
+        verdict.check(f"altitude lost in the {_TRANSITION_NAME[kind]} transition at t = {t:.0f} s", ok, loss,
+                      TRANSITION_LOSS_M, "m")
+
+
+_TRANSITION_NAME = {"TRANSITION_TO_FW": "front", "TRANSITION_TO_MC": "back"}
+
+
+# --- the phases PX4's VTOL test cases share ----------------------------------------------------------
+def take_off(v: Vehicle, verdict: Verdict, alt_m: float) -> None:
+    """Arm and take off to ``alt_m``: in the air within 45 s, at ``alt_m`` (+-1 m) within 30 s
+    (PX4's ``test/mavsdk_tests`` bounds), then 2 s to settle."""
+    v.action.set_takeoff_altitude(alt_m)
+    v.action.arm()
+    verdict.event(v.time_s(), "armed")
+    v.action.takeoff()
+    t_air = v.wait(lambda: v.telemetry.in_air(), 45.0, "in the air after take-off")
+    verdict.check("in the air", True, t_air, 45.0, "s")
+    t_alt = v.wait(lambda: abs(v.telemetry.position().relative_altitude_m - alt_m) < 1.0, 30.0,
+                   f"at {alt_m:g} m")
+    verdict.check("at take-off altitude", True, t_alt, 30.0, "s")
+    v.wait(lambda: v.telemetry.flight_mode().name != "TAKEOFF", 30.0, "take-off finished")
+    v.sleep(2.0)
+
+
+def to_fixed_wing(v: Vehicle, verdict: Verdict, within_s: float = 5.0) -> float:
+    """``transition_to_fixedwing``: fixed-wing within ``within_s`` (PX4's ``wait_until_fixedwing``);
+    returns the autopilot time it was reached."""
+    t_cmd = v.time_s()
+    verdict.event(t_cmd, "transition to fixed-wing")
+    v.action.transition_to_fixedwing()
+    dt_fw = v.wait(lambda: v.telemetry.vtol_state().name == "FW", 30.0, "fixed-wing", since=t_cmd)
+    verdict.check(f"fixed-wing within {within_s:g} s", dt_fw <= within_s, dt_fw, within_s, "s")
+    return t_cmd + dt_fw
+
+
+def return_and_land(v: Vehicle, verdict: Verdict, home, within_s: float = 120.0,
+                    radius_m: float = 5.0) -> None:
+    """``return_to_launch``: disarmed within ``within_s``, landed within ``radius_m`` of home."""
+    t_rtl = v.time_s()
+    verdict.event(t_rtl, "return to launch")
+    v.action.return_to_launch()
+    dt = v.wait(lambda: not v.telemetry.armed(), within_s + 200.0, "disarmed after RTL", since=t_rtl)
+    verdict.check(f"disarmed within {within_s:g} s of RTL", dt <= within_s, dt, within_s, "s")
+    v.sleep(1.0)
+    pos = v.telemetry.position()
+    err = horizontal_distance_m(home.latitude_deg, home.longitude_deg, pos.latitude_deg, pos.longitude_deg)
+    verdict.check(f"landed within {radius_m:g} m of home", err <= radius_m, err, radius_m, "m")
+
+
+@contextmanager
+def vtol_case(v: Vehicle, verdict: Verdict, takeoff_alt_m: float):
+    """The frame of PX4's VTOL test cases: take off to ``takeoff_alt_m`` and transition to
+    fixed-wing (:func:`take_off`, :func:`to_fixed_wing`); the ``with`` body flies the case with
+    ``(monitor, home)``; then return and land (:func:`return_and_land`) and judge every transition
+    (:func:`check_transitions`: one each way at least).  A failure in the body skips the return."""
+    mon = Monitor(v).start()
+    try:
+        v.wait_ready()
+        home = v.telemetry.home()
+        take_off(v, verdict, takeoff_alt_m)
+        t0 = v.time_s()
+        to_fixed_wing(v, verdict)
+        yield mon, home
+        return_and_land(v, verdict, home)
+    finally:
+        mon.stop()
+    check_transitions(verdict, mon.since(t0), expect=("TRANSITION_TO_FW", "TRANSITION_TO_MC"))

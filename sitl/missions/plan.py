@@ -92,6 +92,12 @@ def _num(v) -> float:
     return float(v)
 
 
+def _int(v) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise TypeError
+    return v
+
+
 def load_plan(path: str | Path) -> Plan:
     """Read and check a QGC ``.plan`` file (ConfigError naming the file and the item otherwise)."""
     path = Path(path)
@@ -120,8 +126,8 @@ def load_plan(path: str | Path) -> Plan:
             raise ConfigError(where, key, f"a SimpleItem (QGC's complex item {it.get('complexItemType', it.get('type'))!r}"
                               " is not supported: convert it to waypoints in QGroundControl)")
         try:
-            command = int(it["command"])
-            frame = int(it.get("frame", FRAME_GLOBAL_RELATIVE_ALT))
+            command = _int(it["command"])
+            frame = _int(it.get("frame", FRAME_GLOBAL_RELATIVE_ALT))
             params = tuple(_num(v) for v in it["params"])
         except (KeyError, TypeError, ValueError):
             raise ConfigError(where, key, "command (integer), frame (integer) and params (7 numbers or null)") from None

@@ -458,13 +458,13 @@ class Px4LockstepSource:
                 break
         if not self.transport.connected:
             return          # the next update reconnects
+        where = f"exchange {self.exchanges} (t = {t_us / US_PER_S:.3f} s, HIL_SENSOR time_usec {t_us})"
+        if self.stopping:   # a PX4 shutting down stops answering: that is its end, not a timeout
+            raise SourceFinished(f"the autopilot stopped answering while being shut down, at {where}")
         self.counts["reply_timeouts"] += 1
         self.consecutive_timeouts += 1
         n = self.consecutive_timeouts
-        where = f"exchange {self.exchanges} (t = {t_us / US_PER_S:.3f} s, HIL_SENSOR time_usec {t_us})"
         self._check_peer(f"waiting for HIL_ACTUATOR_CONTROLS at {where}")
-        if self.stopping:
-            raise SourceFinished(f"the autopilot stopped answering while being shut down, at {where}")
         if n >= self.cfg.max_timeouts:
             raise SourceError(f"no HIL_ACTUATOR_CONTROLS from the autopilot after {n} consecutive waits of "
                               f"{self.cfg.reply_timeout_s:g} s; last waited at {where}")

@@ -1,0 +1,74 @@
+"""Fly a QGroundControl ``.plan`` with MAVSDK and judge it: ``python -m sitl.missions.fly_plan URL PLAN``.
+
+As PX4's own ``test_vtol_mission`` does: the plan's items are imported with MAVSDK's MissionRaw
+(``import_qgroundcontrol_mission``), moved so that its first item sits where the vehicle is (PX4's
+``load_qgc_mission_raw_and_move_here``: the same shape at any home), uploaded, armed and started.
+
+Criteria (autopilot time):
+
+* the mission finished (``is_mission_finished``) within ``--timeout`` (default 600 s);
+* a plan that ends with a landing: disarmed within 120 s of the mission's end, landed within 5 m of
+  the landing item (moved with the plan);
+* altitude lost in each transition at most 5 m (from the start of a transition to 5 s after it).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from .kit import Monitor, check_transitions, horizontal_distance_m, run
+from .plan import FRAME_GLOBAL_RELATIVE_ALT, LAND_COMMANDS, load_plan
+
+LAND_RADIUS_M = 5.0
+DISARMED_WITHIN_S = 120.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sitl.missions.fly_plan", description=__doc__.splitlines()[0])
+    ap.add_argument("url", nargs="?", default=None, help="MAVLink URL (default udpin://0.0.0.0:14540)")
+    ap.add_argument("plan", help="QGroundControl .plan file")
+    ap.add_argument("--timeout", type=float, default=600.0, help="autopilot seconds for the whole mission")
+    args = ap.parse_args(argv)
+    plan = load_plan(args.plan)
+    land = plan.last_land()
+
+    def fly(v, verdict):
+        mon = Monitor(v).start()
+        v.wait_ready()
+        items = v.mission_raw.import_qgroundcontrol_mission(str(args.plan)).mission_items
+        pos = v.telemetry.position()
+        # move the plan here (PX4's test does the same); x/y are degE7 for global frames
+        first = next((it for it in items if it.frame == FRAME_GLOBAL_RELATIVE_ALT and (it.x or it.y)), None)
+        dx = first.x - round(pos.latitude_deg * 1e7) if first else 0
+        dy = first.y - round(pos.longitude_deg * 1e7) if first else 0
+        for it in items:
+            if it.x or it.y:
+                it.x -= dx
+                it.y -= dy
+        v.mission_raw.upload_mission(items)
+        verdict.event(v.time_s(), f"uploaded {len(items)} items")
+        v.action.arm()
+        t0 = v.time_s()
+        verdict.event(t0, "mission started")
+        v.mission_raw.start_mission()
+        dt = v.wait(lambda: v.mission_raw.is_mission_finished(), args.timeout, "mission finished", since=t0)
+        verdict.check("mission finished", True, dt, args.timeout, "s")
+        if land is not None:
+            t_end = v.time_s()
+            dt = v.wait(lambda: not v.telemetry.armed(), DISARMED_WITHIN_S + 100.0, "disarmed", since=t_end)
+            verdict.check("disarmed within 120 s of the mission's end", dt <= DISARMED_WITHIN_S, dt,
+                          DISARMED_WITHIN_S, "s")
+            v.sleep(1.0)
+            here = v.telemetry.position()
+            lat, lon = (land.lat_deg - dx * 1e-7, land.lon_deg - dy * 1e-7)
+            err = horizontal_distance_m(lat, lon, here.latitude_deg, here.longitude_deg)
+            verdict.check("landed within 5 m of the landing item", err <= LAND_RADIUS_M, err, LAND_RADIUS_M, "m")
+        mon.stop()
+        check_transitions(verdict, mon.since(t0), expect=("TRANSITION_TO_FW", "TRANSITION_TO_MC"))
+
+    return run(f"plan {args.plan}", fly, [args.url] if args.url else [])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
