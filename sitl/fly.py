@@ -41,7 +41,7 @@ from vehicle_models import BUILTIN, ConfigError
 from .controllers import SourceError
 from .scenario import TCP_BASE_PORT, UDP_BASE_PORT
 
-MAVSDK_BASE_PORT = 14540        # PX4 SITL's API/offboard link sends to 14540 + instance
+MAVSDK_BASE_PORT = 14540        # PX4 SITL's API/offboard link sends to 14540 + instance (px4-rc.mavlink)
 GCS_BASE_PORT = 18570           # PX4 SITL's GCS link listens on 18570 + instance (sends to 14550)
 SHUTDOWN_GRACE_S = 15.0         # wall time PX4 has to shut down while still being stepped
 # flight outputs of an earlier run in the same directory, removed first: a run owns its directory
@@ -79,8 +79,11 @@ def check_options(opts: FlyOptions) -> None:
     where = "vtol-sitl fly"
     if opts.autopilot not in AUTOPILOTS:
         raise ConfigError(where, "--autopilot", f"one of {', '.join(AUTOPILOTS)}, got {opts.autopilot!r}")
-    if opts.instance < 0 or opts.instance > 99:
-        raise ConfigError(where, "--instance", f"an integer in 0..99, got {opts.instance}")
+    if opts.instance < 0 or opts.instance > 9:
+        # px4-rc.mavlink: instances above 9 all send their API link to UDP 14549, where one MAVSDK
+        # connection then hears several autopilots
+        raise ConfigError(where, "--instance", f"an integer in 0..9 (PX4 gives each of those its own MAVSDK port "
+                          f"14540+N), got {opts.instance}")
     if opts.mission is not None and opts.script is not None:
         raise ConfigError(where, "--mission", "either --mission FILE.plan or --script FILE.py, not both")
     for flag, path, suffix in (("--mission", opts.mission, ".plan"), ("--script", opts.script, ".py")):
@@ -157,10 +160,27 @@ class Flight:
     def mavsdk_url(self) -> str:
         return f"udpin://0.0.0.0:{MAVSDK_BASE_PORT + self.opts.instance}"
 
+    def system_id(self) -> int:
+        """PX4 SITL's MAV_SYS_ID: instance + 1 (its rcS)."""
+        return self.opts.instance + 1
+
     def endpoints(self) -> str:
         n = self.opts.instance
-        return (f"MAVSDK {self.mavsdk_url()}; QGroundControl UDP {GCS_BASE_PORT + n} "
+        return (f"MAVSDK {self.mavsdk_url()} (system {self.system_id()}); QGroundControl UDP {GCS_BASE_PORT + n} "
                 f"(PX4 also sends to UDP 14550)")
+
+    def _warn_unknown_params(self) -> None:
+        """PX4 skips a parameter it does not have with one console line; say so for the airframe's."""
+        from .px4.airframe import read_airframe
+        from .px4.launcher import airframe_file
+        try:
+            ours = set(read_airframe(airframe_file(self.px4.autostart)))
+        except Exception:
+            return
+        for name in self.px4.console.unknown_params:
+            if name in ours:
+                print(f"vtol-sitl: warning: this PX4 has no parameter {name} (set by airframe {self.px4.autostart}): "
+                      "ignored", file=sys.stderr)
 
     # --- the supervisor thread ---------------------------------------------------------------------
     def _fail(self, msg: str) -> None:
@@ -189,6 +209,7 @@ class Flight:
         self.ready_wall_s = time.monotonic() - self.t0_wall
         self.t_ready_s = self.t_sim
         _say(opts, f"PX4 is ready to arm (t = {self.t_sim:.1f} s); {self.endpoints()}")
+        self._warn_unknown_params()
         cmd = self._flight_command()
         if cmd is None:
             if opts.duration_s is None:
@@ -228,6 +249,7 @@ class Flight:
         env = dict(os.environ)
         env["VTOL_SITL_VERDICT"] = str((self.opts.out / "verdict.json").resolve())
         env["VTOL_SITL_MAVLINK_URL"] = self.mavsdk_url()
+        env["VTOL_SITL_SYSTEM_ID"] = str(self.system_id())
         env["VTOL_SITL_AUTOPILOT"] = self.opts.autopilot
         env["VTOL_SITL_VEHICLE"] = self.opts.vehicle
         env["PYTHONUNBUFFERED"] = "1"
@@ -333,6 +355,12 @@ def fly(opts: FlyOptions) -> int:
         px4_build = Px4Build.locate(opts.px4_build)
     except Px4Error as e:
         raise ConfigError("vtol-sitl fly", "--px4-build", str(e).split(": ", 1)[-1]) from None
+    known = px4_build.parameter_names()
+    if known is not None:
+        for name in opts.params:
+            if name not in known:
+                raise ConfigError("vtol-sitl fly", "--param", f"a parameter of this PX4 build "
+                                  f"({px4_build.etc / 'extras' / 'parameters.json.xz'}): it has no {name}")
     sc = parse_scenario(fly_scenario(opts, kind), Path("vtol-sitl fly"))
     opts.out.mkdir(parents=True, exist_ok=True)
     for name in OUTPUTS:
@@ -422,6 +450,7 @@ def _finish(opts: FlyOptions, flight: Flight, px4, res) -> int:
             "px4_exit_code": px4.exit_code, "px4_workdir": str(px4.workdir),
             "px4_log": str(px4.workdir / "px4.log"), "ulog": [str(p) for p in px4.ulogs()],
             "params": opts.params, "mavsdk_url": flight.mavsdk_url(),
+            "unknown_parameters": list(px4.console.unknown_params),
         },
         "mission": verdict,
     })

@@ -238,3 +238,16 @@ def test_airframe_airspeeds_all_have_a_level_trim_in_its_throttle_band(derived):
     # faster needs more throttle and less pitch: the trims are on the front side of the drag curve
     ts = [trims[V] for V in speeds]
     assert all(a.px4_throttle < b.px4_throttle and a.pitch_deg > b.pitch_deg for a, b in zip(ts, ts[1:]))
+
+
+def test_every_airframe_parameter_exists_in_the_px4_build():
+    """A parameter PX4 does not have is skipped with one console line and the airframe silently
+    loses it (``MPC_USE_HTE`` is not in every PX4): every one must be in the build's metadata."""
+    from sitl.px4.launcher import AIRFRAMES_DIR, find_build
+    build = find_build()
+    known = build.parameter_names() if build is not None else None
+    if known is None:
+        pytest.skip("no PX4 SITL build with etc/extras/parameters.json.xz (PX4_BUILD_DIR)")
+    for f in sorted(AIRFRAMES_DIR.glob("[0-9]*")):
+        missing = sorted(set(read_airframe(f)) - known)
+        assert not missing, f"{f.name}: {missing} not in {build.root}"

@@ -39,8 +39,9 @@ def _free(port: int, kind: int) -> bool:
 
 def free_instance() -> int:
     """An instance N whose ports are free: simulator 4560+N (TCP) / 14560+N (UDP), PX4's MAVLink
-    18570+N, 14580+N, 14280+N, 13030+N and MAVSDK's 14540+N (UDP)."""
-    for n in range(3, 60):
+    18570+N, 14580+N, 14280+N, 13030+N and MAVSDK's 14540+N (UDP), N in 3..9 (PX4 gives instances
+    above 9 one shared MAVSDK port)."""
+    for n in range(3, 10):
         if _free(4560 + n, socket.SOCK_STREAM) and all(
                 _free(p + n, socket.SOCK_DGRAM) for p in (14560, 18570, 14580, 14280, 13030, 14540)):
             return n
@@ -127,6 +128,8 @@ def test_fly_rejects_bad_input_before_starting(tmp_path, capsys):
     for argv, expect in ((["--mission", str(bad_plan)], "survey"),
                          (["--px4-build", str(tmp_path)], "no executable bin/px4"),
                          (["--param", "MC_ROLL_P"], "NAME=VALUE"),
+                         (["--param", "MPC_USE_HTE=0"], "it has no MPC_USE_HTE"),
+                         (["--instance", "10"], "0..9"),
                          (["--mission", str(tmp_path / "none.plan")], "no such file")):
         code = main(["fly", "--px4-build", str(BUILD.root), "--out", str(tmp_path / "o")] + argv)
         err = capsys.readouterr().err

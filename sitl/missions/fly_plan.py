@@ -9,16 +9,15 @@ Criteria (autopilot time):
 * the mission finished (``is_mission_finished``) within ``--timeout`` (default 600 s);
 * a plan that ends with a landing: disarmed within 120 s of the mission's end, landed within 5 m of
   the landing item (moved with the plan);
-* altitude lost in each transition at most 5 m (from the start of a transition to 5 s after it).
+* a transition each way, and at most 5 m lost in each (:func:`sitl.missions.kit.transition_losses`).
 """
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
 from .kit import Monitor, check_transitions, horizontal_distance_m, run
-from .plan import FRAME_GLOBAL_RELATIVE_ALT, LAND_COMMANDS, load_plan
+from .plan import FRAME_GLOBAL_RELATIVE_ALT, load_plan
 
 LAND_RADIUS_M = 5.0
 DISARMED_WITHIN_S = 120.0

@@ -1,7 +1,8 @@
 """What the project's MAVSDK flight scripts share (MAVSDK-Python 4.x, its synchronous API).
 
 A script connects to whatever autopilot is at the URL it is given (``python SCRIPT.py URL``,
-default ``udpin://0.0.0.0:14540``), flies, and reports a verdict; it knows nothing about the
+default ``udpin://0.0.0.0:14540``; ``$VTOL_SITL_SYSTEM_ID``, which ``vtol-sitl fly`` sets, picks one
+system where several autopilots share the port), flies, and reports a verdict; it knows nothing about the
 simulator, so it runs unchanged against PX4 (``vtol-sitl fly --autopilot px4``), against PX4
 launched by hand, or against any autopilot that speaks MAVLink like PX4.
 
@@ -119,9 +120,14 @@ class Vehicle:
         result = self.mavsdk.add_any_connection(url)
         if getattr(result, "name", "SUCCESS") != "SUCCESS":
             raise FlightError(f"cannot open the MAVLink connection {url}: {result}")
-        self.system = self.mavsdk.first_autopilot(timeout_s=connect_timeout_s)
+        want = os.environ.get("VTOL_SITL_SYSTEM_ID")
+        if want is None:
+            self.system = self.mavsdk.first_autopilot(timeout_s=connect_timeout_s)
+        else:
+            self.system = self._system(int(want), connect_timeout_s)
         if self.system is None:
-            raise FlightError(f"no autopilot on {url} within {connect_timeout_s:g} s")
+            which = f"autopilot with system id {want}" if want else "autopilot"
+            raise FlightError(f"no {which} on {url} within {connect_timeout_s:g} s")
         self.url = url
         self.action = Action(self.system)
         self.telemetry = Telemetry(self.system)
@@ -136,17 +142,49 @@ class Vehicle:
                 getattr(self.telemetry, rate_set)(20.0)
             except Exception:
                 pass        # a rate the autopilot does not take: its own default stays
+        # the autopilot's clock as its attitude messages arrive (read in callbacks too)
+        self._t_us = 0
+
+        def on_attitude(q, _ud):
+            self._t_us = max(self._t_us, q.timestamp_us)
+        self._att_handle = self.telemetry.subscribe_attitude_quaternion(on_attitude)
+        # VTOL state changes stamped on arrival with the autopilot's clock: a poll in wall time
+        # would add its period times the speed factor (0.3 s at 14x) to every "within 5 s"
+        self.vtol_changes: list[tuple[float, str]] = []
+        self._vtol_lock = threading.Lock()
+
+        def on_vtol(state, _ud):
+            name = state.name
+            with self._vtol_lock:
+                if not self.vtol_changes or self.vtol_changes[-1][1] != name:
+                    self.vtol_changes.append((self.time_s(), name))
+        self._vtol_handle = self.telemetry.subscribe_vtol_state(on_vtol)
+
+    def vtol_state_reached(self, name: str, since_s: float) -> float | None:
+        """The autopilot time the VTOL state first became ``name`` after ``since_s`` (None: not yet)."""
+        with self._vtol_lock:
+            return next((t for t, n in self.vtol_changes if n == name and t >= since_s), None)
+
+    def _system(self, system_id: int, timeout_s: float):
+        """The autopilot with this MAVLink system id (several PX4 instances can share a port)."""
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            for sysm in self.mavsdk.get_systems():
+                if sysm.get_system_id() == system_id and sysm.has_autopilot():
+                    return sysm
+            time.sleep(0.1)
+        return None
 
     def time_s(self) -> float:
         """The autopilot's clock, s (its attitude timestamps: boot time; simulated time in lockstep)."""
-        return self.telemetry.attitude_quaternion().timestamp_us * 1e-6
+        return (self._t_us or self.telemetry.attitude_quaternion().timestamp_us) * 1e-6
 
     def wait(self, cond: Callable[[], bool], timeout_s: float, what: str, since: float | None = None,
              poll_s: float = 0.02) -> float:
         """Wait until ``cond()``; return the autopilot time it took from ``since`` (an autopilot
         time, default: now). FlightError after ``timeout_s`` of autopilot time from ``since`` (or
-        ``3 timeout_s + 60`` s of wall time).  A command that blocks until its acknowledgement
-        (MAVSDK retries in wall time) must not hide the time it took: take ``since`` before it."""
+        ``3 timeout_s + 60`` s of wall time).  A command blocks until its acknowledgement (MAVSDK
+        retries in wall time): take ``since`` before it to count that time, after it not to."""
         w0 = time.monotonic()
         t0 = self.time_s() if since is None else since
         while True:
@@ -370,14 +408,20 @@ def take_off(v: Vehicle, verdict: Verdict, alt_m: float) -> None:
 
 
 def to_fixed_wing(v: Vehicle, verdict: Verdict, within_s: float = 5.0) -> float:
-    """``transition_to_fixedwing``: fixed-wing within ``within_s`` (PX4's ``wait_until_fixedwing``);
-    returns the autopilot time it was reached."""
+    """``transition_to_fixedwing``, then fixed-wing within ``within_s``, counted as PX4's test
+    counts it: from the command's acknowledgement (``wait_until_fixedwing`` after the action
+    returned); the time from before the command, which adds the acknowledgement's round trip (in
+    lockstep: its wall time times the speed factor), is kept as a figure. Returns the autopilot
+    time fixed-wing was reached."""
     t_cmd = v.time_s()
     verdict.event(t_cmd, "transition to fixed-wing")
     v.action.transition_to_fixedwing()
-    dt_fw = v.wait(lambda: v.telemetry.vtol_state().name == "FW", 30.0, "fixed-wing", since=t_cmd)
+    t_ack = v.time_s()
+    v.wait(lambda: v.vtol_state_reached("FW", t_ack) is not None, 30.0, "fixed-wing", since=t_ack)
+    dt_fw = v.vtol_state_reached("FW", t_ack) - t_ack
     verdict.check(f"fixed-wing within {within_s:g} s", dt_fw <= within_s, dt_fw, within_s, "s")
-    return t_cmd + dt_fw
+    verdict.figure("command to fixed-wing (with the acknowledgement)", t_ack + dt_fw - t_cmd, "s")
+    return t_ack + dt_fw
 
 
 def return_and_land(v: Vehicle, verdict: Verdict, home, within_s: float = 120.0,

@@ -78,6 +78,17 @@ class Px4Build:
         b.check(what)
         return b
 
+    def parameter_names(self) -> frozenset[str] | None:
+        """The parameters this build has (its ``etc/extras/parameters.json.xz``, PX4's parameter
+        metadata), or None when the build carries no such file."""
+        import json
+        import lzma
+        f = self.etc / "extras" / "parameters.json.xz"
+        try:
+            return frozenset(p["name"] for p in json.loads(lzma.decompress(f.read_bytes()))["parameters"])
+        except (OSError, ValueError, KeyError, TypeError, lzma.LZMAError):
+            return None
+
     def check(self, what: str = "--px4-build") -> None:
         if not self.root.is_dir():
             raise Px4Error(f"{what}: {self.root}: no such directory", user_error=True)
@@ -163,6 +174,7 @@ class Px4Console:
     """What PX4 has printed: readiness, preflight failures, the last lines."""
     ready: threading.Event = field(default_factory=threading.Event)
     preflight: deque = field(default_factory=lambda: deque(maxlen=8))
+    unknown_params: list = field(default_factory=list)      # "Parameter NAME not found" at boot
     tail: deque = field(default_factory=lambda: deque(maxlen=30))
     lines: int = 0
 
@@ -172,6 +184,10 @@ class Px4Console:
         self.tail.append(text)
         if READY_TEXT in text:
             self.ready.set()
+        elif "[param] Parameter " in text and text.endswith(" not found."):
+            name = text.split("[param] Parameter ", 1)[1][:-len(" not found.")]
+            if name not in self.unknown_params:
+                self.unknown_params.append(name)
         elif "Preflight Fail" in text or "Arming denied" in text:
             msg = text.split("]", 1)[-1].strip() if "]" in text else text
             if msg not in self.preflight:

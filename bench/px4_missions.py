@@ -1,0 +1,141 @@
+"""PX4's VTOL test cases against the real PX4, repeated: pass counts and figures per vehicle and case.
+
+Every run is ``vtol-sitl fly --vehicle V --autopilot px4 (--script S | --mission P)`` in its own
+output folder and PX4 instance, ``--parallel`` of them at a time; the figures are read from each
+run's ``summary.json`` (the mission's verdict).  Prints a Markdown table (and writes it with
+``--md FILE``):
+
+    python bench/px4_missions.py --runs 10 --max-speed --parallel 2 --out /tmp/px4-campaign
+    python bench/px4_missions.py --runs 10 --speed-factor 1 --parallel 8 --out /tmp/px4-campaign-1x
+
+Needs a PX4 SITL build (``$PX4_BUILD_DIR`` or ``../shared/px4/px4_sitl_default``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CASES = {
+    "rtl": ("--script", ROOT / "missions" / "vtol_takeoff_transition_rtl.py"),
+    "plan": ("--mission", ROOT / "missions" / "vtol_mission.plan"),
+    "figure8": ("--script", ROOT / "missions" / "vtol_figure_eight.py"),
+    "airspeed": ("--script", ROOT / "missions" / "vtol_airspeed_failure.py"),
+}
+FIRST_INSTANCE = 1          # instances 1..9: PX4 gives each its own MAVSDK port (14540+N)
+
+
+def _fly(vehicle: str, case: str, run: int, instance: int, pace: list[str], build: Path, out: Path) -> dict:
+    kind, path = CASES[case]
+    d = out / f"{vehicle}_{case}_{run:02d}"
+    cmd = [sys.executable, "-c", "import sys; from sitl.cli import main; sys.exit(main())", "fly",
+           "--vehicle", vehicle, "--autopilot", "px4", kind, str(path), "--instance", str(instance),
+           "--out", str(d), "--quiet", "--px4-build", str(build), *pace]
+    t0 = time.monotonic()
+    p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=3600)
+    wall = time.monotonic() - t0
+    try:
+        s = json.loads((d / "summary.json").read_text())
+    except (OSError, ValueError):
+        s = {"ok": False, "message": p.stdout[-300:]}
+    return {"vehicle": vehicle, "case": case, "run": run, "exit": p.returncode, "wall_s": wall, "summary": s}
+
+
+def _criteria(r: dict) -> dict[str, tuple[bool, float | None]]:
+    crit = (r["summary"].get("mission") or {}).get("criteria", [])
+    return {c["name"]: (bool(c["ok"]), c.get("value")) for c in crit}
+
+
+def _pick(crit: dict, prefix: str) -> list[float]:
+    return [v for k, (_, v) in crit.items() if k.startswith(prefix) and isinstance(v, (int, float))]
+
+
+def _span(xs: list[float], fmt: str = "{:.2f}") -> str:
+    if not xs:
+        return "-"
+    lo, hi = min(xs), max(xs)
+    return fmt.format(lo) if lo == hi else f"{fmt.format(lo)}-{fmt.format(hi)}"
+
+
+def table(results: list[dict], pace: str) -> str:
+    rows = ["| vehicle | case | passed | time to fixed-wing, s | altitude lost, front, m | altitude lost, back, m "
+            "| landing error, m | disarmed after RTL / end, s | lockstep x real time | failures |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    keys = sorted({(r["vehicle"], r["case"]) for r in results}, key=lambda k: (k[0], list(CASES).index(k[1])))
+    for vehicle, case in keys:
+        rs = [r for r in results if (r["vehicle"], r["case"]) == (vehicle, case)]
+        passed = sum(1 for r in rs if r["exit"] == 0)
+        fw, front, back, land, disarm, rtf, why = [], [], [], [], [], [], []
+        for r in rs:
+            c = _criteria(r)
+            fw += _pick(c, "fixed-wing within")
+            front += _pick(c, "altitude lost in the front")
+            back += _pick(c, "altitude lost in the back")
+            land += _pick(c, "landed within")
+            disarm += _pick(c, "disarmed within")
+            if r["summary"].get("real_time_factor"):
+                rtf.append(r["summary"]["real_time_factor"])
+            if r["exit"] != 0:
+                bad = [k for k, (ok, _) in c.items() if not ok]
+                why.append(f"run {r['run']}: " + (", ".join(bad) if bad else r["summary"].get("message", "?")[:80]))
+        rtf_text = f"{statistics.mean(rtf):.1f}" if rtf else "-"
+        rows.append(f"| {vehicle} | {case} | {passed}/{len(rs)} | {_span(fw)} | {_span(front)} | {_span(back)} | "
+                    f"{_span(land)} | {_span(disarm, '{:.0f}')} | {rtf_text} | {'; '.join(why) or '-'} |")
+    return f"PX4 VTOL cases, {pace}, {len(results)} flights\n\n" + "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=10)
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--speed-factor", type=float, default=None)
+    g.add_argument("--max-speed", action="store_true")
+    ap.add_argument("--vehicles", default="tailsitter,tiltwing")
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--parallel", type=int, default=1)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--md", type=Path, default=None, help="also write the table here")
+    args = ap.parse_args(argv)
+    if not 1 <= args.parallel <= 9:
+        ap.error("--parallel: 1..9 (PX4 instances 1..9)")
+    from sitl.px4.launcher import find_build
+    build = find_build()
+    if build is None:
+        ap.error("no PX4 SITL build: set PX4_BUILD_DIR (or put one at ../shared/px4/px4_sitl_default)")
+    pace = ["--max-speed"] if args.max_speed or args.speed_factor is None else ["--speed-factor", f"{args.speed_factor:g}"]
+    pace_text = "max speed" if pace == ["--max-speed"] else f"speed factor {args.speed_factor:g}"
+    jobs = [(v, c, k) for k in range(1, args.runs + 1) for v in args.vehicles.split(",") for c in args.cases.split(",")]
+    args.out.mkdir(parents=True, exist_ok=True)
+    free = list(range(FIRST_INSTANCE, FIRST_INSTANCE + args.parallel))
+    results: list[dict] = []
+
+    def work(job):
+        inst = free.pop()
+        try:
+            r = _fly(*job, inst, pace, build.root, args.out)
+        finally:
+            free.append(inst)
+        mark = "ok " if r["exit"] == 0 else f"FAIL ({r['exit']})"
+        print(f"{r['vehicle']:10s} {r['case']:8s} run {r['run']:2d}: {mark} {r['wall_s']:.0f} s", flush=True)
+        return r
+    with ThreadPoolExecutor(args.parallel) as ex:
+        results = list(ex.map(work, jobs))
+    (args.out / "results.json").write_text(json.dumps(
+        [{k: r[k] for k in ("vehicle", "case", "run", "exit", "wall_s")} | {"criteria": _criteria(r)} for r in results],
+        indent=1))
+    text = table(results, pace_text)
+    print()
+    print(text)
+    if args.md:
+        args.md.write_text(text + "\n")
+    return 0 if all(r["exit"] == 0 for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
