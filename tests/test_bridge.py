@@ -697,9 +697,12 @@ def test_paced_lockstep_runs_at_the_speed_factor(tmp_path):
     res = br.join()
     assert res.exit_code == 0, res.message
     assert res.summary["source"]["lockstep_exchanges"] >= 148
-    # 4 ms simulated per exchange at speed factor 2: 2 ms wall, on average over the run
+    # 4 ms simulated per exchange at speed factor 2: 2 ms wall on average. Never faster (the pacing
+    # works); a loaded machine can only make it slower, so the upper bound is loose (the pacing rule
+    # itself is tested on an injected clock in test_clock.py, the figure is in bench_bridge.py)
     span = arrivals[-1] - arrivals[10]
-    assert span == pytest.approx((len(arrivals) - 11) * 0.002, rel=0.05)
+    expected = (len(arrivals) - 11) * 0.002
+    assert 0.97 * expected < span < 3.0 * expected
 
 
 def test_autopilot_that_never_sends_controls_fails_after_the_boot_timeout(tmp_path):
@@ -733,8 +736,9 @@ def test_run_the_autopilot_never_flew_is_a_failure_and_freewheel_keeps_its_pace(
     res = br.join()
     assert res.exit_code == 1 and "before the autopilot sent any HIL_ACTUATOR_CONTROLS" in res.message
     assert res.summary["simulated_s"] == pytest.approx(0.5) and res.summary["source"]["freewheel_exchanges"] == 125
-    # 124 intervals of 2 ms wall (4 ms simulated at speed factor 2): late wake-ups are made up
-    assert arrivals[-1] - arrivals[0] == pytest.approx(124 * 0.002, rel=0.05)
+    # 124 intervals of 2 ms wall (4 ms simulated at speed factor 2): never faster, at most a loaded
+    # machine's slower (the make-up rule: test_clock.py)
+    assert 0.97 * 124 * 0.002 < arrivals[-1] - arrivals[0] < 3.0 * 124 * 0.002
 
 
 def test_silent_peer_fails_within_the_timeout(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""The one numba decorator of the physics code.
+"""The one numba decorator of the physics code, and where its compiled cache lives.
 
 ``error_model="numpy"``: a float division by zero gives inf/nan (caught by the run's finite-state
 check) instead of a Python exception, which removes a branch from every division.
@@ -8,12 +8,59 @@ the last bits between a freshly compiled process and one that loaded numba's on-
 (7e-14 m/s^2), enough for the trim-corridor solver to pick another branch, so a run on a fresh
 machine did not reproduce a run on a warm one.  Strict IEEE costs 13 % (tailsitter 2.3 -> 2.6 µs
 per step, tilt-wing 6.3 -> 7.1 µs) and makes results independent of the cache state.
+
+**The cache is keyed on every source that can be compiled in.**  numba checks only the file of
+the function it compiles: a helper inlined from another file (``frames.rot_b2n`` in the
+tailsitter's derivatives) can change and the old machine code is still loaded.  Every file that
+uses this decorator is hashed (:func:`source_digest`; jitted code can only call jitted code, so
+these are all the sources that can end up in a kernel), and numba's cache goes to
+``<cache>/numba/<digest>``: ``$NUMBA_CACHE_DIR`` if set, else ``$VTOL_SITL_CACHE`` or
+``~/.cache/vtol-sitl``. A changed source gets a fresh directory; old ones are left for the
+user to delete.
 """
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
+
+import numba
 from numba import njit
 
 FASTMATH = False   # see the module docstring
+_PROJECT = Path(__file__).resolve().parents[1]
+_MARKERS = ("from .jit import", "from vehicle_models.jit import", "from ..jit import")
+
+
+def jitted_sources(root: Path = _PROJECT) -> list[Path]:
+    """The project's source files that define jitted functions (they import this decorator)."""
+    files = [*(root / "vehicle_models").glob("*.py"), *(root / "sitl").rglob("*.py")]
+    out = []
+    for f in sorted(files):
+        try:
+            text = f.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            continue
+        if f.name == "jit.py" and f.parent.name == "vehicle_models" or any(m in text for m in _MARKERS):
+            out.append(f)
+    return out
+
+
+def source_digest(root: Path = _PROJECT) -> str:
+    """sha256 over the jitted sources (relative names and contents), with numba's version."""
+    h = hashlib.sha256(numba.__version__.encode())
+    for f in jitted_sources(root):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("VTOL_SITL_CACHE") or \
+        str(Path.home() / ".cache" / "vtol-sitl")
+    return Path(base) / "numba" / source_digest()
+
+
+numba.config.CACHE_DIR = str(cache_root())     # read by numba when each cached function is decorated
 
 
 def jit(fn):

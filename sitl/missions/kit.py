@@ -48,7 +48,7 @@ class Sample:
     n_m: float
     e_m: float
     d_m: float              # NED from the local origin (PX4's: where the estimator started)
-    rel_alt_m: float        # altitude above home
+    rel_alt_m: float        # height above home (Vehicle.height_m)
     vtol: str
     armed: bool
     landed: str
@@ -87,7 +87,7 @@ class Monitor:
                 pv = tel.position_velocity_ned().position
                 pos = tel.position()
                 fw = tel.fixedwing_metrics()
-                s = Sample(t, pv.north_m, pv.east_m, pv.down_m, pos.relative_altitude_m, tel.vtol_state().name,
+                s = Sample(t, pv.north_m, pv.east_m, pv.down_m, self.v.height_m(pos), tel.vtol_state().name,
                            bool(tel.armed()), tel.landed_state().name, fw.airspeed_m_s, pos.latitude_deg,
                            pos.longitude_deg)
             except Exception:       # a telemetry getter failing once (connection hiccup): next sample
@@ -129,6 +129,7 @@ class Vehicle:
             which = f"autopilot with system id {want}" if want else "autopilot"
             raise FlightError(f"no {which} on {url} within {connect_timeout_s:g} s")
         self.url = url
+        self.home_amsl_m: float | None = None     # set by wait_ready
         self.action = Action(self.system)
         self.telemetry = Telemetry(self.system)
         self.mission_raw = MissionRaw(self.system)
@@ -237,8 +238,20 @@ class Vehicle:
         return result[0]
 
     def wait_ready(self, timeout_s: float = 120.0) -> float:
-        """Health all ok (estimates good, armable) and home set."""
-        return self.wait(lambda: self.telemetry.health_all_ok(), timeout_s, "health_all_ok")
+        """Health all ok (estimates good, armable) and home set; keeps home's AMSL altitude, which
+        :meth:`height_m` measures from."""
+        dt = self.wait(lambda: self.telemetry.health_all_ok(), timeout_s, "health_all_ok")
+        self.home_amsl_m = self.telemetry.home().absolute_altitude_m
+        return dt
+
+    def height_m(self, pos=None) -> float:
+        """Height above home as it was when the vehicle got ready (AMSL difference). PX4's
+        ``relative_altitude_m`` follows its home, which PX4 may move during a take-off (seen: 1.4 m
+        up, when its land detector flickered)."""
+        pos = pos or self.telemetry.position()
+        if self.home_amsl_m is None:
+            return pos.relative_altitude_m
+        return pos.absolute_altitude_m - self.home_amsl_m
 
     def close(self) -> None:
         try:
@@ -400,7 +413,7 @@ def take_off(v: Vehicle, verdict: Verdict, alt_m: float) -> None:
     v.action.takeoff()
     t_air = v.wait(lambda: v.telemetry.in_air(), 45.0, "in the air after take-off")
     verdict.check("in the air", True, t_air, 45.0, "s")
-    t_alt = v.wait(lambda: abs(v.telemetry.position().relative_altitude_m - alt_m) < 1.0, 30.0,
+    t_alt = v.wait(lambda: abs(v.height_m() - alt_m) < 1.0, 30.0,
                    f"at {alt_m:g} m")
     verdict.check("at take-off altitude", True, t_alt, 30.0, "s")
     v.wait(lambda: v.telemetry.flight_mode().name != "TAKEOFF", 30.0, "take-off finished")

@@ -38,7 +38,7 @@ from vehicle_models.frames import quat_mul_s, rot_n2b
 from vehicle_models.jit import jit, jit_inline
 
 from . import mavlink_io as mav
-from ..clock import US_PER_S
+from ..clock import US_PER_S, WallSchedule
 from ..controllers import SourceError, SourceFinished
 from ..scenario import ExternalConfig, Scenario
 from ..sensors import (
@@ -259,7 +259,7 @@ class Px4LockstepSource:
         self.transport = (TcpServer(cfg.host, cfg.port) if cfg.transport == "tcp"
                           else UdpPeer(cfg.host, cfg.port))
         self.lockstep = False
-        self.wall_next = 0.0
+        self.wall = WallSchedule()
         self.consecutive_timeouts = 0
         self.exchanges = 0
         self.hil_state_interval_us = 0
@@ -288,7 +288,7 @@ class Px4LockstepSource:
             if time.perf_counter() >= deadline:
                 raise SourceError(f"no autopilot connected to TCP {self._where()} within "
                                   f"{self.cfg.connect_timeout_s:g} s (start PX4 with simulator_mavlink)")
-        self.wall_next = self.freewheel_since = time.perf_counter()
+        self.freewheel_since = self.wall.restart()
         self.connect_wait_s += self.freewheel_since - t0
         return self.u
 
@@ -474,10 +474,10 @@ class Px4LockstepSource:
     def _freewheel(self, t_us: int) -> None:
         """Read what is there until this exchange's wall deadline; an actuator message starts
         lockstep.  Fails after ``boot_timeout_s`` of freewheel without one."""
-        self.wall_next += self.freewheel_period_s
+        self.wall.next(self.freewheel_period_s)
         while True:
             now = time.perf_counter()
-            remaining = self.wall_next - now
+            remaining = self.wall.remaining()
             if self._pump(max(remaining, 0.0), 0):
                 self.lockstep = True
                 self.consecutive_timeouts = 0
@@ -491,7 +491,7 @@ class Px4LockstepSource:
                                   f"of sending sensors ({self._freewheel_count()}); is PX4 running with a "
                                   "simulator airframe whose outputs (PWM_MAIN_FUNC*) are configured?")
             if remaining <= 0.0 or not self.transport.connected:
-                self._behind(self.freewheel_period_s)
+                self.wall.late(self.freewheel_period_s)
                 return
 
     def _freewheel_count(self) -> str:
@@ -504,22 +504,10 @@ class Px4LockstepSource:
                               f"({self._freewheel_count()}): nothing flew the vehicle")
 
     def _pace(self) -> None:
+        """Lockstep at a speed factor: each exchange's wall deadline (:class:`~sitl.clock.WallSchedule`)."""
         if self.wall_period_s == 0.0:
             return
-        self.wall_next += self.wall_period_s
-        now = time.perf_counter()
-        if self.wall_next > now:
-            time.sleep(self.wall_next - now)
-        else:
-            self._behind(self.wall_period_s)
-
-    def _behind(self, period_s: float) -> None:
-        """Past this exchange's wall deadline: a lag under one period (a late wake-up) is made up
-        by the next exchange, so the pace holds on average; a longer one (the autopilot is
-        slower) restarts the schedule from now, with no catch-up burst."""
-        now = time.perf_counter()
-        if now - self.wall_next > period_s:
-            self.wall_next = now
+        self.wall.wait(self.wall_period_s)
 
     def _reconnect(self, t_us: int) -> None:
         """The autopilot closed the connection: wait for it to come back (a restarted PX4).
@@ -552,7 +540,7 @@ class Px4LockstepSource:
         self.lockstep = False
         self.consecutive_timeouts = 0
         self.hil_state_interval_us = 0
-        self.wall_next = self.freewheel_since = time.perf_counter()
+        self.freewheel_since = self.wall.restart()
 
     def _warn(self, kind: str, msg: str) -> None:
         n = self.warnings.get(kind, 0) + 1
