@@ -1,1 +1,2 @@
-"""vtol-sitl: headless runs and (later) the PX4 lockstep bridge on top of ``vehicle_models``."""
+"""vtol-sitl: headless runs, the PX4 lockstep bridge and launcher, the built-in controller and the
+MAVSDK mission tooling, on top of ``vehicle_models``."""

@@ -1,4 +1,4 @@
-"""``vtol-sitl`` command line.  Exit codes: 0 ok, 1 run failed, 2 bad input."""
+"""``vtol-sitl`` command line.  Exit codes: 0 ok, 1 run failed, 2 bad input, 130 interrupted."""
 from __future__ import annotations
 
 import argparse
@@ -9,17 +9,63 @@ from pathlib import Path
 
 from vehicle_models.errors import ConfigError
 
+from . import status
 from .transport import TransportError
 
 
+EXIT_CODES = """exit codes:
+  0    the run completed (and every criterion it has holds)
+  1    the run failed (a state became non-finite, the autopilot stopped answering, a criterion)
+  2    bad input (a malformed file, an unknown key, a bad option): one message naming it
+  130  interrupted (Ctrl-C); whatever had started wrote its log and summary"""
+
+EXAMPLES = {
+    None: """examples:
+  vtol-sitl run missions/tiltwing_transition_0_30.toml       built-in controller, 0 -> 30 m/s
+  vtol-sitl fly --vehicle tailsitter --autopilot px4 \
+      --script missions/vtol_takeoff_transition_rtl.py       PX4 flies PX4's VTOL test case
+  vtol-sitl plot out/tiltwing_transition_0_30                figures of a run""",
+    "run": """examples:
+  vtol-sitl run missions/tiltwing_transition_0_30.toml --out out/up
+  vtol-sitl run missions/tailsitter_hover.toml --seed 3 --duration 5 --set initial.position_ned_m=[0,0,-50]""",
+    "bridge": """examples:
+  vtol-sitl bridge --vehicle tailsitter            then start PX4 with PX4_SIMULATOR=none (docs/px4.md)
+  vtol-sitl bridge --vehicle tiltwing --udp 127.0.0.1:14560 --max-speed""",
+    "fly": """examples:
+  vtol-sitl fly --vehicle tiltwing --autopilot px4 --mission missions/vtol_mission.plan --max-speed
+  vtol-sitl fly --vehicle tailsitter --autopilot px4     # fly it from QGroundControl; Ctrl-C ends""",
+}
+
+
+def _sub(sub, name: str, help: str) -> argparse.ArgumentParser:
+    return sub.add_parser(name, help=help, description=help, epilog=EXAMPLES[name] + "\n\n" + EXIT_CODES,
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("vtol-sitl")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vtol-sitl", description="VTOL SITL simulator and PX4 bridge")
+    p = argparse.ArgumentParser(prog="vtol-sitl", description="VTOL SITL: simulated tailsitter and tilt-wing for "
+                                "autopilot-in-the-loop testing (PX4), a built-in reference controller, CI runs",
+                                epilog=EXAMPLES[None] + "\n\n" + EXIT_CODES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"vtol-sitl {_version()}")
     sub = p.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run a scenario headless (log.csv, summary.json)")
+    r = _sub(sub, "run", "run a scenario headless (log.csv, summary.json)")
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--out", help="output directory (default: out/<scenario name>)")
+    r.add_argument("--seed", type=int, help="seed of the run's random numbers (overrides the file's)")
+    r.add_argument("--duration", type=float, help="simulated seconds (overrides the file's duration_s)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a scenario key (dotted, TOML value), e.g. controller.speed_m_s=20; may be repeated")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    b = sub.add_parser("bridge", help="fly a vehicle from PX4 SITL (simulator_mavlink, lockstep)")
+    b = _sub(sub, "bridge", "fly a vehicle from PX4 SITL (simulator_mavlink, lockstep)")
     b.add_argument("--vehicle", default="tailsitter", help="tailsitter, tiltwing or a vehicle TOML file")
     b.add_argument("--instance", type=int, default=0, help="PX4 instance (px4 -i N): TCP port 4560 + N")
     b.add_argument("--port", type=int, help="TCP port to listen on instead of 4560 + N (0: any free port)")
@@ -36,7 +82,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     b.add_argument("--out", help="output directory (default: out/bridge-<vehicle>)")
     b.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    f = sub.add_parser("fly", help="fly a vehicle with an autopilot (PX4 SITL), optionally a .plan or MAVSDK script")
+    f = _sub(sub, "fly", "fly a vehicle with an autopilot (PX4 SITL), optionally a .plan or MAVSDK script")
     f.add_argument("--vehicle", default="tailsitter", help="tailsitter, tiltwing or a vehicle TOML file")
     f.add_argument("--autopilot", default="px4", help="px4 (a PX4 SITL build, see --px4-build)")
     f.add_argument("--px4-build", metavar="DIR",
@@ -75,24 +121,37 @@ def _transition_report(s: dict) -> None:
         for key, label, unit in (("transition_time_s", "time", "s"), ("horizontal_distance_m", "distance", "m"),
                                  ("transition_energy_mAh", "energy", "mAh")):
             c = comp[key]
-            if c["ours"] is None:
-                print(f"  {label:<10} {'not completed':>13}")
+            if c["ours"] is None or c["paper"] is None:
+                print(f"  {label:<10} {'not completed' if c['ours'] is None else 'no paper figure':>13}")
                 continue
             print(f"  {label:<10} {c['ours']:10.1f} {unit:<4} {c['paper']:8.0f} {unit:<4}"
                   f"      {100 * c['relative_difference']:+6.1f} %")
     elif s.get("transition_time_s") is not None:
         print(f"  transition time {s['transition_time_s']:.1f} s, horizontal distance "
               f"{s['horizontal_distance_m']:.0f} m")
+    limits = s.get("limits", {})
     for key, label in (("max_altitude_error_m", "max altitude error, m"),
                        ("altitude_lost_m", "altitude lost, m"), ("max_sideslip_deg", "max sideslip, deg")):
         if s.get(key) is not None:
-            print(f"  {label}: {s[key]:.2f}")
+            lim = limits.get(key)
+            note = f"(limit {lim:g})" if lim is not None else "(no limit in [criteria]: not judged)"
+            print(f"  {label}: {s[key]:.2f} {note}")
     for f in s.get("criteria_failed", []):
         print(f"  criterion not met: {f}")
 
 
+def _warn(message: str) -> None:
+    status.done()
+    print(f"vtol-sitl: warning: {message}", file=sys.stderr, flush=True)
+
+
 def _report(res, out: Path, quiet: bool) -> int:
     s = res.summary
+    status.done()
+    if res.exit_code == 130:
+        print(f"vtol-sitl: {res.message}; log {out / 'log.csv'} and summary {out / 'summary.json'} written",
+              file=sys.stderr)
+        return 130
     if res.exit_code != 0:
         print(f"vtol-sitl: run failed: {res.message}", file=sys.stderr)
     if not quiet:
@@ -110,30 +169,40 @@ def _report(res, out: Path, quiet: bool) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from .runner import run_scenario
-    from .scenario import load_scenario
+    from .scenario import load_scenario, parse_override
 
-    sc = load_scenario(args.scenario)
+    overrides = dict(parse_override(t) for t in args.set)
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    if args.duration is not None:
+        overrides["duration_s"] = args.duration
+    sc = load_scenario(args.scenario, overrides)
     out = Path(args.out) if args.out else Path("out") / Path(args.scenario).stem
-    interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
-    res = run_scenario(sc, out, progress=interactive)
+    interactive = status.interactive(args.quiet)
+    status.enable(interactive)
+    if sc.controller_kind == "external" and not args.quiet:
+        cfg = sc.external
+        where = f"sending to UDP {cfg.host}:{cfg.port}" if cfg.transport == "udp" else \
+            f"waiting for PX4 on TCP 127.0.0.1:{cfg.port} (instance {cfg.instance})"
+        print(f"vtol-sitl run: {where}; Ctrl-C stops", file=sys.stderr, flush=True)
+    try:
+        res = run_scenario(sc, out, progress=interactive, warn=None if args.quiet else _warn)
+    except ConfigError as e:       # checked against the vehicle: name the option if it came from one
+        if e.key in overrides:
+            raise ConfigError(f"vtol-sitl run --set {e.key}", "", e.expected) from None
+        raise
     return _report(res, out, args.quiet)
 
 
 def bridge_scenario(args: argparse.Namespace) -> dict:
     """The scenario table ``vtol-sitl bridge`` runs: the vehicle at rest on the ground at home."""
-    import tomllib
-
-    from vehicle_models import BUILTIN
+    from vehicle_models import BUILTIN, vehicle_kind
 
     from .transport import parse_host_port
 
     vehicle = args.vehicle
-    kind = vehicle
+    kind = vehicle_kind(vehicle, "vtol-sitl bridge --vehicle")
     if vehicle not in BUILTIN:
-        try:
-            kind = tomllib.loads(Path(vehicle).read_text()).get("name")
-        except (OSError, tomllib.TOMLDecodeError):
-            kind = None      # load_vehicle reports what is wrong with the file
         vehicle = str(Path(vehicle).resolve())
     ctrl: dict = {"kind": "external", "instance": args.instance}
     if args.udp and args.port is not None:
@@ -204,7 +273,7 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
         print(f"vtol-sitl bridge: {name}, {where}, {pace}; Ctrl-C stops", file=sys.stderr, flush=True)
     elif cfg.transport == "tcp" and cfg.port == 0:      # the one thing needed to connect
         print(f"vtol-sitl bridge: {where}", file=sys.stderr, flush=True)
-    res = run_scenario(sc, out, progress=False, built=built)
+    res = run_scenario(sc, out, progress=False, built=built, warn=None if args.quiet else _warn)
     return _report(res, out, args.quiet)
 
 
@@ -227,8 +296,47 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     return fly(opts)
 
 
+class _DeferInterrupt:
+    """Ctrl-C while the big libraries load is held until they have: an interrupt in the middle of
+    an import (numpy's C modules) surfaces as an ImportError with a 50-line traceback otherwise."""
+
+    def __init__(self):
+        import signal
+        import threading
+        self.hit = False
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, self._note)
+
+    def _note(self, signum, frame):
+        self.hit = True
+
+    def restore(self) -> None:
+        import signal
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+
+
+def _preload(cmd: str) -> None:
+    if cmd in ("run", "bridge", "fly"):
+        import numpy  # noqa: F401
+        import scipy.optimize  # noqa: F401
+
+        import vehicle_models.jit  # noqa: F401  (numba, and where its cache is)
+
+        from . import runner, scenario  # noqa: F401
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    shield = _DeferInterrupt()
+    try:
+        args = _parser().parse_args(argv)
+        _preload(args.cmd)
+    finally:
+        shield.restore()
+    if shield.hit:
+        print("vtol-sitl: interrupted (before anything started: nothing written)", file=sys.stderr)
+        return 130
     try:
         if args.cmd == "run":
             return _cmd_run(args)
@@ -255,7 +363,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vtol-sitl: error: {e.filename or ''}: {e.strerror}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("vtol-sitl: interrupted", file=sys.stderr)
+        status.done()
+        print("vtol-sitl: interrupted (before the run started: nothing written)", file=sys.stderr)
         return 130
     return 2
 

@@ -45,7 +45,7 @@ MAVSDK_BASE_PORT = 14540        # PX4 SITL's API/offboard link sends to 14540 + 
 GCS_BASE_PORT = 18570           # PX4 SITL's GCS link listens on 18570 + instance (sends to 14550)
 SHUTDOWN_GRACE_S = 15.0         # wall time PX4 has to shut down while still being stepped
 # flight outputs of an earlier run in the same directory, removed first: a run owns its directory
-OUTPUTS = ("log.csv", "summary.json", "script.log", "verdict.json", "corridor.csv")
+OUTPUTS = ("script.log", "verdict.json")        # beside the run's own (runner.clear_outputs)
 AUTOPILOTS = ("px4",)
 
 
@@ -338,19 +338,14 @@ def _verdict(opts: FlyOptions, flight: Flight | None) -> dict:
 
 def fly(opts: FlyOptions) -> int:
     """One flight (module docstring); returns the exit code."""
-    import tomllib
+    from vehicle_models import vehicle_kind
 
     from .px4.launcher import Px4Build, Px4Error, Px4Process
-    from .runner import build, run_scenario
+    from .runner import build, clear_outputs, run_scenario
     from .scenario import parse_scenario
 
     check_options(opts)
-    kind = opts.vehicle
-    if opts.vehicle not in BUILTIN:
-        try:
-            kind = tomllib.loads(Path(opts.vehicle).read_text()).get("name")
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-            kind = None     # load_vehicle reports what is wrong with the file
+    kind = vehicle_kind(opts.vehicle, "vtol-sitl fly --vehicle")
     try:
         px4_build = Px4Build.locate(opts.px4_build)
     except Px4Error as e:
@@ -363,8 +358,7 @@ def fly(opts: FlyOptions) -> int:
                                   f"({px4_build.etc / 'extras' / 'parameters.json.xz'}): it has no {name}")
     sc = parse_scenario(fly_scenario(opts, kind), Path("vtol-sitl fly"))
     opts.out.mkdir(parents=True, exist_ok=True)
-    for name in OUTPUTS:
-        (opts.out / name).unlink(missing_ok=True)
+    clear_outputs(opts.out, OUTPUTS)
     _say(opts, f"{opts.vehicle} with PX4 ({px4_build.root}); compiling the physics if needed")
     vehicle, x, source = build(sc)     # compiles, binds the simulator port: errors before PX4 starts
     cmap = vehicle.control_map

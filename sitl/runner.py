@@ -19,6 +19,7 @@ from vehicle_models import ConfigError, Environment, Vehicle, load_vehicle
 from vehicle_models import state as S
 from vehicle_models.frames import euler_to_quat, normalize_quat, quat_to_euler
 
+from . import status
 from .clock import SimClock
 from .controllers import ActuatorSource, OpenLoop, SourceError, SourceFinished
 from .scenario import Scenario, check_against_vehicle
@@ -46,8 +47,18 @@ def warm_up(vehicle: Vehicle, x: np.ndarray) -> None:
     quat_to_euler(x[S.QUAT])
 
 
+def _physics_cached(kind: str) -> bool:
+    """Whether numba's cache (:mod:`vehicle_models.jit`) holds this vehicle's compiled module."""
+    from vehicle_models.jit import cache_root
+    return any(cache_root().rglob(f"{kind}.*.nbi"))
+
+
 def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
     """Vehicle (with the scenario's environment), initial state and actuator source."""
+    from vehicle_models import vehicle_kind
+    kind = vehicle_kind(sc.vehicle, sc.path)
+    if not _physics_cached(kind):
+        status.say(f"compiling the {kind}'s physics (once after an install or a change to it: about a minute)")
     vehicle = load_vehicle(sc.vehicle, origin=sc.path)
     check_against_vehicle(sc, vehicle.actuators)
     vehicle.set_environment(Environment(sc.gravity_m_s2, sc.air_density_kg_m3, sc.wind_ned_m_s,
@@ -74,6 +85,7 @@ def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
     x = vehicle.initial_state(sc.position_ned_m, q, sc.velocity_ned_m_s, sc.rates_frd_rad_s,
                               act, on_ground=sc.on_ground)
     warm_up(vehicle, x)     # before any socket is opened
+    status.done()
     if sc.controller_kind == "external":
         from .px4.bridge import Px4LockstepSource
         return vehicle, x, Px4LockstepSource(vehicle, sc, np.random.default_rng(sc.seed))
@@ -84,6 +96,7 @@ def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
         try:
             ctrl = make_builtin(vehicle, b.speed_m_s, b.altitude_m, b.heading_deg, sc.physics_rate_hz,
                                 b.control_rate_hz)
+            status.done()
         except ValueError as e:
             raise ConfigError(sc.path, "controller.kind", f"a controller for this vehicle ({e})") from None
         if b.from_trim:
@@ -196,6 +209,7 @@ def _builtin_summary(sc: Scenario, summary: dict, x0_ne: tuple[float, float], fi
                 failed.append(f"{ours} {val} not within {c.paper_tolerance:.0%} of the paper's {ref}")
         out["paper_comparison"] = comparison
     out["criteria_failed"] = failed
+    out["limits"] = {key: lim for key, lim in limits}
     out["ok"] = summary["ok"] and not failed
     return out
 
@@ -209,14 +223,30 @@ def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
         f.writelines(",".join(f"{v:.10g}" for v in r) + "\n" for r in rows)
 
 
+RUN_OUTPUTS = ("log.csv", "summary.json", "corridor.csv")
+
+
+def clear_outputs(out: Path, extra: tuple[str, ...] = ()) -> None:
+    """A run owns its directory: what an earlier run (or its plots) wrote there goes first, so
+    nothing stale sits beside this run's files (other files are left alone)."""
+    from .plot import PLOTS
+    for name in RUN_OUTPUTS + PLOTS + extra:
+        (out / name).unlink(missing_ok=True)
+
+
+LOG_WARN_MB = 500.0
+
+
 def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
                  stop: Callable[[float], str | None] | None = None,
-                 built: tuple[Vehicle, np.ndarray, ActuatorSource] | None = None) -> RunResult:
+                 built: tuple[Vehicle, np.ndarray, ActuatorSource] | None = None,
+                 warn: Callable[[str], None] | None = None) -> RunResult:
     """Run ``sc`` headless; write ``out_dir/log.csv`` and ``out_dir/summary.json``.
 
     ``stop(t_s)``, called at every log row, may end the run early as a completed one by returning
     the reason (or fail it by raising :class:`SourceError`); ``built`` is what :func:`build` made
-    (for a caller that needs the source before the run starts).
+    (for a caller that needs the source before the run starts); ``warn(message)`` is told when
+    the log would exceed :data:`LOG_WARN_MB`.
 
     Raises :class:`vehicle_models.ConfigError` before anything runs if the scenario does not fit
     its vehicle; any failure after that is reported in the result (exit code 1).
@@ -224,6 +254,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
     vehicle, x, source = built if built is not None else build(sc)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    clear_outputs(out)
     clock = SimClock(sc.physics_rate_hz)
     dt = clock.dt_s
     n_total = round(sc.duration_s * sc.physics_rate_hz)
@@ -234,6 +265,13 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
                + [f"cmd_{a.name}" for a in vehicle.actuators] + extra)
     row = (lambda t_s, x, u: log_row(vehicle, t_s, x, u) + source.log_values()) if extra else \
         (lambda t_s, x, u: log_row(vehicle, t_s, x, u))
+    if warn is not None and sc.controller_kind != "external":     # an autopilot's run is as long as it flies
+        rows = sc.duration_s * sc.log_rate_hz
+        mb = rows * 11.0 * len(columns) / 1e6        # about 11 bytes a number with its comma
+        if mb > LOG_WARN_MB:
+            rate = 60.0 * sc.log_rate_hz * 11.0 * len(columns) / 1e6
+            warn(f"the log will grow to {mb / 1e3:.1f} GB ({rate:.1f} MB per simulated minute at log_rate_hz "
+                 f"{sc.log_rate_hz}): lower log_rate_hz or duration_s if that is more than you need")
     log = CsvLog(out / "log.csv", columns)
     bar = Progress(progress, sc.duration_s)
     t_wall0 = time.perf_counter()
@@ -318,6 +356,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
             "real_time_factor": rtf,
             "overall_real_time_factor": overall,
             "final": final,
+            "actuator_units": {a.name: a.unit for a in vehicle.actuators},
             "source": stats,
         }
         if sc.controller_kind == "builtin":

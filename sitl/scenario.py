@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vehicle_models.errors import ConfigError
+from vehicle_models.errors import ConfigError, read_toml
 
 US_PER_S = 1_000_000
 
@@ -180,20 +179,39 @@ class _Reader:
         return out
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Parse and validate a scenario TOML (see README, *Scenario keys*)."""
+def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Parse and validate a scenario TOML (see README, *Scenario keys*); ``overrides`` set dotted
+    keys (``{"controller.speed_m_s": 20}``) before validation, as ``vtol-sitl run --set`` does."""
     path = Path(path)
+    raw = read_toml(path, "scenario")
+    for key, value in (overrides or {}).items():
+        table = raw
+        parts = key.split(".")
+        for part in parts[:-1]:
+            nxt = table.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError("vtol-sitl run --set", key, f"a key inside a table, but {part!r} is a value")
+            table = nxt
+        table[parts[-1]] = value
     try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(path, "", "scenario file not found") from None
-    except IsADirectoryError:
-        raise ConfigError(path, "", "a scenario file, got a directory") from None
-    except UnicodeDecodeError:
-        raise ConfigError(path, "", "a UTF-8 TOML text file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(path, "", f"valid TOML ({e})") from None
-    return parse_scenario(raw, path)
+        return parse_scenario(raw, path)
+    except ConfigError as e:
+        if overrides and e.key in overrides:       # the value came from the command line: say so
+            raise ConfigError(f"vtol-sitl run --set {e.key}", "", e.expected) from None
+        raise
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` with a TOML value (``20``, ``[1, 2, 0]``, ``"hover"``; a bare word is a string)."""
+    import tomllib
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key or not all(p and all(c.isalnum() or c == "_" for c in p) for p in key.split(".")):
+        raise ConfigError("vtol-sitl run", "--set", f"KEY=VALUE with a dotted scenario key, got {text!r}")
+    try:
+        return key, tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        return key, value.strip()
 
 
 def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
@@ -214,6 +232,9 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
     if log > phys or phys % log:
         raise r.err("log_rate_hz", f"a divisor of physics_rate_hz ({phys}), got {log}")
     duration = r.number("duration_s", 10.0, 0.0, 1e7, strict_lo=True)
+    if duration * phys < 1.0:
+        raise r.err("duration_s", f"at least one physics step ({1.0 / phys:g} s at physics_rate_hz {phys}), "
+                                  f"got {duration:g}")
 
     env = r.sub("environment")
     env.check_keys(_ENV)
@@ -249,6 +270,11 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
         max_sideslip_deg=crit.number("max_sideslip_deg", None, 0.0),
         paper_tolerance=crit.number("paper_tolerance", None, 0.0, 10.0),
         require_transition=crit.boolean("require_transition", False))
+    if criteria.paper_tolerance is not None:
+        from vehicle_models import vehicle_kind
+        if vehicle_kind(vehicle, str(path)) != "tiltwing":
+            raise ConfigError(path, "criteria.paper_tolerance", "a tilt-wing scenario (the paper's Table 2 has "
+                              "figures for the tilt-wing's 0->30 and 30->0 m/s transitions only)")
     # PX4's simulators take home from PX4_HOME_LAT/LON/ALT; the scenario's own keys win
     home = {}
     for key, var, default, lo, hi in (("home_lat_deg", "PX4_HOME_LAT", PX4_DEFAULT_HOME_LAT_DEG, -90.0, 90.0),

@@ -89,6 +89,7 @@ def test_same_seed_gives_byte_identical_log(tmp_path, capsys):
     (('kind = "open_loop"', 'kind = "telepathy"'), "controller.kind", "one of"),
     (("seed = 3", "seed = 3.5"), "seed", "an integer"),
     (("seed = 3", "seed = 3\nbogus = ["), "", "valid TOML"),
+    (("duration_s = 1.0", "duration_s = 0.0004"), "duration_s", "at least one physics step"),
 ])
 def test_bad_scenario_exit_2_with_file_and_key(tmp_path, capsys, edit, key, expected):
     sc = write(tmp_path, GOOD.replace(*edit))
@@ -111,6 +112,25 @@ def test_malformed_vehicle_file_names_key(tmp_path, capsys):
     sc = write(tmp_path, GOOD.replace('vehicle = "tailsitter"', 'vehicle = "my_tailsitter.toml"'))
     code, _, err = run_cli(["run", str(sc), "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and str(vf) in err and "mass.mass_kg" in err and "source" in err
+
+
+def test_a_vehicle_file_that_is_not_utf8_is_one_message(tmp_path, capsys):
+    vf = tmp_path / "latin1.toml"
+    vf.write_bytes(TAILSITTER_TOML.read_bytes().replace(b"# ", "# caf\u00e9 ".encode("latin-1"), 1))
+    sc = write(tmp_path, GOOD.replace('vehicle = "tailsitter"', 'vehicle = "latin1.toml"'))
+    for argv in (["run", str(sc), "--out", str(tmp_path / "o")],
+                 ["bridge", "--vehicle", str(vf), "--port", "0", "--out", str(tmp_path / "b")]):
+        code, _, err = run_cli(argv, capsys)
+        assert code == 2 and str(vf) in err and "UTF-8" in err and "Traceback" not in err, (argv, err)
+        assert len(err.strip().splitlines()) == 1
+
+
+def test_paper_tolerance_is_for_the_tiltwing_only(tmp_path, capsys):
+    text = (REPO / "missions" / "tailsitter_hover_forward_hover.toml").read_text()
+    sc = write(tmp_path, text.replace("[criteria]", "[criteria]\npaper_tolerance = 0.1"))
+    code, _, err = run_cli(["run", str(sc), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "criteria.paper_tolerance" in err and "tilt-wing" in err
+    assert not (tmp_path / "o").exists()
 
 
 def test_non_finite_state_exit_1_log_and_summary_written(tmp_path, capsys):
@@ -161,3 +181,38 @@ trim = "hover"
 """)
     code, _, err = run_cli(["run", str(sc), "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and "controller.trim" in err and "residual" in err
+
+
+def test_version_and_help_name_the_exit_codes(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("vtol-sitl ")
+    for argv in (["--help"], ["run", "--help"], ["fly", "--help"], ["bridge", "--help"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        out = capsys.readouterr().out
+        assert "exit codes:" in out and "130" in out and "examples:" in out, argv
+
+
+def test_run_overrides_seed_duration_and_keys_from_the_command_line(tmp_path, capsys):
+    sc = write(tmp_path, GOOD)
+    code, _, err = run_cli(["run", str(sc), "--out", str(tmp_path / "o"), "--seed", "11", "--duration", "0.2",
+                            "--set", "environment.wind_ned_m_s=[0.0, 4.0, 0.0]",
+                            "--set", "controller.commands.motor_left=0.3"], capsys)
+    assert code == 0, err
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["seed"] == 11 and s["simulated_s"] == pytest.approx(0.2)
+    rows = (tmp_path / "o" / "log.csv").read_text().splitlines()
+    names = rows[0].split(",")
+    assert float(rows[1].split(",")[names.index("cmd_motor_left")]) == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("opt, expected", [
+    ("--set=controller.commands.motor_left=7", "--set controller.commands.motor_left"),
+    ("--set=nonsense", "KEY=VALUE"),
+    ("--set=bogus_key=1", "--set bogus_key"),
+])
+def test_a_bad_override_names_the_option(tmp_path, capsys, opt, expected):
+    sc = write(tmp_path, GOOD)
+    code, _, err = run_cli(["run", str(sc), "--out", str(tmp_path / "o"), opt], capsys)
+    assert code == 2 and expected in err and "Traceback" not in err, err

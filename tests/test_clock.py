@@ -17,6 +17,12 @@ class FakeTime:
         self.t += s
 
 
+def _paced():
+    ft = FakeTime()
+    w = WallSchedule(ft.clock, ft.sleep)
+    return ft, w, w.restart()
+
+
 def test_sim_clock_is_exact_integer_microseconds():
     c = SimClock(1000)
     c.advance(3_600_000)                  # an hour of 1 ms steps: no drift
@@ -26,9 +32,7 @@ def test_sim_clock_is_exact_integer_microseconds():
 
 
 def test_pace_holds_on_average_when_wake_ups_are_late():
-    ft = FakeTime()
-    w = WallSchedule(ft.clock, ft.sleep)
-    start = w.restart()
+    ft, w, start = _paced()
     for k in range(100):
         w.wait(0.002)
         if k % 10 == 3:
@@ -39,9 +43,7 @@ def test_pace_holds_on_average_when_wake_ups_are_late():
 
 
 def test_a_peer_slower_than_the_pace_restarts_the_schedule_without_a_burst():
-    ft = FakeTime()
-    w = WallSchedule(ft.clock, ft.sleep)
-    w.restart()
+    ft, w, _ = _paced()
     w.wait(0.002)
     ft.t += 0.050                          # the peer took 50 ms: 25 periods behind
     n_sleep = len(ft.slept)
@@ -54,9 +56,7 @@ def test_a_peer_slower_than_the_pace_restarts_the_schedule_without_a_burst():
 
 
 def test_the_pace_never_runs_ahead():
-    ft = FakeTime()
-    w = WallSchedule(ft.clock, ft.sleep)
-    start = w.restart()
+    ft, w, start = _paced()
     for _ in range(50):
         w.wait(0.004)
     assert ft.t - start == pytest.approx(0.2) and min(ft.slept) > 0.0

@@ -54,9 +54,10 @@ def test_the_digest_covers_jitted_files_and_only_them(tmp_path):
     (tree / "sitl").mkdir()
     (tree / "sitl" / "kernel.py").write_text("from vehicle_models.jit import jit\n")
     (tree / "sitl" / "cli.py").write_text("print('no jit here')\n")
+    (tree / "sitl" / "runner.py").write_text("from vehicle_models.jit import cache_root\n")
     names = {p.relative_to(tree).as_posix() for p in jit.jitted_sources(tree)}
     assert {"vehicle_models/jit.py", "vehicle_models/frames.py", "vehicle_models/contact.py",
-            "sitl/kernel.py"} <= names and "sitl/cli.py" not in names
+            "sitl/kernel.py"} <= names and not {"sitl/cli.py", "sitl/runner.py"} & names
     d0 = jit.source_digest(tree)
     (tree / "sitl" / "cli.py").write_text("print('still no jit')\n")
     assert jit.source_digest(tree) == d0

@@ -1,4 +1,4 @@
-"""Built-in tailsitter controller (issue 4): trim corridor, quaternion-error LQR, closed loops."""
+"""Built-in tailsitter controller: trim corridor, quaternion-error LQR, closed loops."""
 from __future__ import annotations
 
 import math

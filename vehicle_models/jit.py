@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from pathlib import Path
 
 import numba
@@ -29,7 +30,8 @@ from numba import njit
 
 FASTMATH = False   # see the module docstring
 _PROJECT = Path(__file__).resolve().parents[1]
-_MARKERS = ("from .jit import", "from vehicle_models.jit import", "from ..jit import")
+# a module that imports the decorator defines jitted functions (importing cache_root does not)
+_USES_DECORATOR = re.compile(r"^from\s+(?:\.|\.\.|vehicle_models\.)jit\s+import\s+[^\n]*\bjit(?:_inline)?\b", re.M)
 
 
 def jitted_sources(root: Path = _PROJECT) -> list[Path]:
@@ -41,7 +43,7 @@ def jitted_sources(root: Path = _PROJECT) -> list[Path]:
             text = f.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError):
             continue
-        if f.name == "jit.py" and f.parent.name == "vehicle_models" or any(m in text for m in _MARKERS):
+        if f.name == "jit.py" and f.parent.name == "vehicle_models" or _USES_DECORATOR.search(text):
             out.append(f)
     return out
 

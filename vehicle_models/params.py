@@ -6,11 +6,10 @@ suffix is checked against ``UNITS``; ``_nd`` marks a non-dimensional number.  Ta
 """
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError
+from .errors import ConfigError, read_toml
 
 UNITS = ("kg", "m", "m2", "kg_m2", "s", "rad", "deg", "N", "Nm", "rad_s", "V", "mAh", "W",
          "nd", "per_rad", "N_m", "N_s_m", "Nm_s", "Hz", "m_s")
@@ -19,12 +18,7 @@ UNITS = ("kg", "m", "m2", "kg_m2", "s", "rad", "deg", "N", "Nm", "rad_s", "V", "
 def load_param_file(path: str | Path) -> dict[str, Any]:
     """Flatten a parameter file into ``{"section.key_unit": value}``; raise ConfigError on misuse."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(path, "", "file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(path, "", f"not valid TOML ({e})") from None
+    raw = read_toml(path, "parameter")
     out: dict[str, Any] = {}
     _flatten(path, raw, "", out)
     return out

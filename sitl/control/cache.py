@@ -67,6 +67,8 @@ def cached(params: tuple, settings: dict[str, Any], kind: str,
                 return {k: z[k] for k in z.files}, True
         except (OSError, ValueError):
             pass  # a corrupt file is rebuilt below
+    from .. import status
+    status.say(f"building the {kind} tables (once for these settings; cached in {cache_dir()})")
     arrays = build()
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")

@@ -1,4 +1,4 @@
-"""Built-in tailsitter controller: trim corridor, quaternion-error LQR, gain schedule (issue 4).
+"""Built-in tailsitter controller: trim corridor, quaternion-error LQR, gain schedule.
 
 Trim corridor
 -------------
@@ -65,6 +65,7 @@ import numpy as np
 from vehicle_models import state as S
 from vehicle_models.frames import euler_to_quat, quat_mul, quat_to_euler, rot_n2b
 
+from .. import status
 from . import cache
 from .linear import jacobians, lqr
 from .setpoints import Schedule
@@ -266,6 +267,7 @@ def build_tables(vehicle, settings: dict | None = None) -> dict[str, np.ndarray]
     poles = np.zeros((2, n, NE), dtype=complex)
     for b in range(2):
         for i in range(n):
+            status.progress("tailsitter LQR gains", b * n + i + 1, 2 * n)
             if b == 1 and cor["kind"][1, i] == 0:     # shared equilibrium point
                 K[1, i], poles[1, i] = K[0, i], poles[0, i]
                 continue

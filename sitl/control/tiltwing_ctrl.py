@@ -40,6 +40,7 @@ import numpy as np
 from vehicle_models import state as S
 from vehicle_models.frames import euler_to_quat, quat_to_dcm, quat_to_euler, rot_n2b
 
+from .. import status
 from . import cache
 from .linear import lqr
 from .setpoints import Schedule
@@ -209,6 +210,7 @@ def trim_corridor(vehicle, settings: dict = SETTINGS) -> dict[str, np.ndarray]:
     z = zs_all[0]
     i2 = int(np.searchsorted(speeds, st["U_raise_m_s"] - 1e-9))
     for i in range(1, i2):                       # region 1, upwards from hover
+        status.progress("tilt-wing trim corridor, level trims", i, n)
         dc = D(st["canard_start_deg"])
         y = _square_solve(tm, speeds[i], 0.0, dc, [z[1], z[3], z[4]])
         z = zs_all[i] = [0.0, y[0], dc, y[1], y[2]]
@@ -398,6 +400,7 @@ def gain_tables(vehicle, corridor: dict, settings: dict = SETTINGS) -> dict[str,
     Ql = _weights(ln, st["max_long"], st)
     Qt = _weights(tn, st["max_lat"], st)
     for i in range(n):
+        status.progress("tilt-wing LQR gains", i + 1, n)
         F, z0, v0 = reduced_model(vehicle, corridor["x"][i], corridor["u"][i], corridor["theta"][i])
         A, B = jacobians(F, z0, v0, hz, hv)
         stage2 = corridor["speed"][i] >= st["stage2_from_m_s"] - 1e-9

@@ -1,0 +1,62 @@
+"""Ctrl-C at any moment of ``vtol-sitl run``: one line, exit 130, no traceback; once the run has
+begun, its log and summary are written (a real process and a real SIGINT)."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / "missions" / "tiltwing_transition_0_30.toml"
+
+
+def _start(out: Path, cache: Path | None = None) -> subprocess.Popen:
+    env = dict(os.environ)
+    if cache is not None:
+        env["VTOL_SITL_CACHE"] = str(cache)
+    return subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", str(SCENARIO), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+
+
+def _interrupt(p: subprocess.Popen) -> tuple[str, str]:
+    p.send_signal(signal.SIGINT)
+    try:
+        return p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+
+@pytest.mark.parametrize("delay_s", [0.5, 2.5])
+def test_ctrl_c_while_starting_is_one_line_and_130(tmp_path, delay_s):
+    # a fresh gain cache: after the imports (~0.5 s) the tilt-wing's tables take ~10 s to build
+    p = _start(tmp_path / "o", cache=tmp_path / "cache")
+    time.sleep(delay_s)
+    out, err = _interrupt(p)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "interrupted" in err
+    assert not (tmp_path / "o" / "log.csv").exists()       # nothing had started: nothing half-written
+
+
+def test_ctrl_c_during_the_run_writes_log_and_summary(tmp_path):
+    out_dir = tmp_path / "o"
+    p = _start(out_dir)
+    deadline = time.monotonic() + 300
+    while not (out_dir / "log.csv").exists() and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    out, err = _interrupt(p)
+    if p.returncode == 0:
+        pytest.skip("the run finished before the interrupt arrived")
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "written" in err
+    s = json.loads((out_dir / "summary.json").read_text())
+    assert s["exit_code"] == 130 and "interrupted at t = " in s["message"] and 0 < s["simulated_s"] < 125
+    rows = (out_dir / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,") and len(rows) > 10
