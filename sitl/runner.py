@@ -99,6 +99,12 @@ def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
             status.done()
         except ValueError as e:
             raise ConfigError(sc.path, "controller.kind", f"a controller for this vehicle ({e})") from None
+        v_top = ctrl.max_speed_m_s
+        asked = max(Schedule(b.speed_m_s).v)
+        if asked > v_top + 1e-9:
+            # a speed past the trim corridor would be flown at its end, silently: refuse it
+            raise ConfigError(sc.path, "controller.speed_m_s", f"speeds the {vehicle.name}'s trim corridor "
+                              f"holds, 0..{v_top:g} m/s, got {asked:g}")
         if b.from_trim:
             x = trim_initial_state(vehicle, ctrl, Schedule(b.speed_m_s).value(0.0),
                                    Schedule(b.altitude_m).value(0.0), Schedule(b.heading_deg).value(0.0))

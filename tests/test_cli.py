@@ -216,3 +216,11 @@ def test_a_bad_override_names_the_option(tmp_path, capsys, opt, expected):
     sc = write(tmp_path, GOOD)
     code, _, err = run_cli(["run", str(sc), "--out", str(tmp_path / "o"), opt], capsys)
     assert code == 2 and expected in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("scenario, speed, top", [("tiltwing_transition_0_30.toml", 50, "0..30"),
+                                                  ("tailsitter_hover_forward_hover.toml", 30, "0..20")])
+def test_a_speed_past_the_trim_corridor_is_refused_not_capped(tmp_path, capsys, scenario, speed, top):
+    code, _, err = run_cli(["run", str(REPO / "missions" / scenario), "--out", str(tmp_path / "o"),
+                            "--set", f"controller.speed_m_s={speed}"], capsys)
+    assert code == 2 and "controller.speed_m_s" in err and top in err, err

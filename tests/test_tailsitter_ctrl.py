@@ -119,8 +119,8 @@ def test_hover_holds_position_under_attitude_and_rate_perturbation(vehicle, tabl
 
 @pytest.fixture(scope="module")
 def mission(vehicle, tables):
-    # hover -> 18 m/s -> hover at 100 m; the back transition is a zoom climb (no level
-    # deceleration exists below ~12 m/s), the final hover returns to 100 m at 2 m/s
+    # hover -> 18 m/s -> hover at 100 m; the back transition decelerates level (the wing stalls
+    # below 14 m/s and the thrust carries the weight)
     speed = [[0, 0], [5, 0], [20, 18], [40, 18], [55, 0], [100, 0]]
     return fly(vehicle, speed, 100.0, record=True)
 
@@ -133,7 +133,8 @@ def test_mission_hover_forward_hover(mission):
     assert np.all(np.abs(vn[cruise] - 18.0) < 0.5) and np.all(pitch[cruise] < 10.0)
     assert st["front_transition_time_s"] is not None and st["front_transition_time_s"] < 15.0
     assert st["back_transition_time_s"] is not None and st["back_transition_time_s"] < 25.0
-    assert st["altitude_lost_m"] <= 5.0               # the issue's acceptance
+    assert st["altitude_lost_m"] <= 5.0
+    assert st["max_altitude_error_m"] <= 5.0          # no zoom climb (a 60 deg one went 39 m up)
     assert np.linalg.norm(x[3:6]) < 0.5               # ends hovering
     assert abs(pitch_deg(x[6:10]) - 90.0) < 5.0
     assert abs(-x[2] - 100.0) < 1.0
@@ -167,3 +168,25 @@ def test_cruise_turn_follows_heading(vehicle, tables):
     assert abs(track - 90.0) < 2.0 and abs(math.hypot(x[3], x[4]) - 18.0) < 0.5
     st = ctrl.stats()
     assert st["max_altitude_error_m"] < 2.0 and st["max_sideslip_deg"] < 15.0
+
+
+@pytest.mark.parametrize("wind_from_deg", [0, 45, 90, 135, 180, 225, 270, 315])
+def test_hover_forward_hover_in_a_5_m_s_wind_from_any_direction(vehicle, tables, wind_from_deg):
+    """Trims are air-relative and the hover holds its ground position with integral action: in a
+    steady 5 m/s wind the air-relative manoeuvre is the calm one (Galilean), the final hover leans
+    into the wind over a fixed point, and the height stays within 5 m below / 10 m above."""
+    from vehicle_models import Environment
+    a = math.radians(wind_from_deg)
+    wind = (-5.0 * math.cos(a), -5.0 * math.sin(a), 0.0)       # blowing from wind_from_deg
+    vehicle.set_environment(Environment(wind_ned_m_s=wind))
+    try:
+        speed = [[0, 0], [5, 0], [20, 18], [40, 18], [55, 0], [100, 0]]
+        ctrl, x, rows = fly(vehicle, speed, 100.0, record=True)
+    finally:
+        vehicle.set_environment(Environment())
+    h = -rows[:, 3]
+    assert h.min() >= 95.0 and h.max() <= 110.0
+    assert np.linalg.norm(x[3:6]) < 0.5                        # ground speed: holding a point
+    air = np.array(x[3:6]) - np.array(wind)
+    assert np.linalg.norm(air) == pytest.approx(5.0, abs=0.5)  # ... in the moving air
+    assert abs(-x[2] - 100.0) < 1.0

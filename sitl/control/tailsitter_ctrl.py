@@ -25,13 +25,13 @@ gamma)``, ``dw_B/dt = 0``):
 
 * branch 0, front transition (``kind`` 1): level (``gamma = 0``), accelerating at ``a_front``
   = 6 m/s^2 (no solution below ~5.5 m/s^2 at 5-9 m/s): the extra condition is the acceleration;
-* branch 1, back transition (``kind`` 2), from ``v_back`` = 17 m/s down to 1 m/s: no decelerating
-  level solution exists at all in the band (the wing would stall), so the kinetic energy goes
-  into height: a decelerating climb (``a_back`` = -1.5 m/s^2 above ``v_full`` = 7 m/s, -3 below)
-  on the flight-path schedule ``gamma = 60 deg smoothstep((17 - V)/10)``; the extra conditions
-  are the deceleration and that schedule (it keeps the angle of attack at 7-9 deg above 6 m/s,
-  below the 14 deg stall; the least climb angle that trims is 20-50 deg at 4-12 m/s, and a
-  schedule hugging it stalled the wing in the closed loop).
+* branch 1, back transition (``kind`` 2), from ``v_back`` = 17 m/s down to 1 m/s: level
+  (``gamma = 0``), decelerating at ``a_back`` = -1.5 m/s^2: attached flow down to 15 m/s, then
+  the wing stalled (angle of attack 17-73 deg at 14-4 m/s, the elevons at -0.3..-0.76 holding it,
+  the thrust carrying what the wing no longer lifts): the extra condition is the deceleration.
+  (A decelerating climb on a flight-path schedule, ``gamma_full_deg`` > 0, is still supported:
+  it trades the kinetic energy for height, 39 m of zoom climb at 60 deg, and frees the height
+  during the transit; the level one keeps it within 3 m.)
 
 Outside the band both branches hold the same level equilibria.
 Linearisation and LQR
@@ -52,8 +52,11 @@ differences of ``vehicle.derivatives`` through the map ``e -> x`` (``q = q_ref (
 (``WEIGHTS`` below states the maxima).  Gains from the continuous ARE (:func:`..linear.lqr`),
 ``u = u_trim - K e``; gains and trims are interpolated linearly in the reference speed on the
 active branch.  Cached with :func:`..cache.cached` (key: vehicle parameters + settings).
-No integral action: a model error (e.g. mass) leaves a steady altitude offset (+10 % mass:
-0.3 m; +20 % mass: the back transition is lost).
+Wind: the trims are air-relative (built with the wind set to zero); a moving reference moves with
+the air (``p_ref += (V_ref e_heading + wind) dt``), a hover reference holds its place over the
+ground. Integral action on the height error (``ki_z``, always but in a climbing back transit)
+and on the horizontal position errors in hover (``ki_xy``), clamped to ``i_max_m``: they take up
+what the trims do not know (the lean and the extra thrust in a steady wind, a mass error).
 """
 from __future__ import annotations
 
@@ -72,7 +75,7 @@ from .setpoints import Schedule
 
 NE = 16
 NU = 4
-TABLE_VERSION = 1
+TABLE_VERSION = 2     # 2: level decelerating back transition
 
 #: Bryson maxima: error state (see module doc) and inputs
 WEIGHTS = {
@@ -85,8 +88,8 @@ WEIGHTS = {
 }
 
 DEFAULTS = {"v_max_m_s": 20.0, "dv_m_s": 1.0, "altitude_m": 100.0, "a_front_m_s2": 6.0,
-            "a_back_m_s2": -1.5, "v_back_m_s": 17.0, "v_full_climb_m_s": 7.0, "gamma_full_deg": 60.0,
-            "a_back_low_m_s2": -3.0,
+            "a_back_m_s2": -1.5, "v_back_m_s": 17.0, "v_full_climb_m_s": 7.0, "gamma_full_deg": 0.0,
+            "a_back_low_m_s2": -1.5,
             "weights": WEIGHTS, "version": TABLE_VERSION}
 
 
@@ -278,9 +281,19 @@ def build_tables(vehicle, settings: dict | None = None) -> dict[str, np.ndarray]
 
 
 def gain_tables(vehicle, settings: dict | None = None) -> tuple[dict[str, np.ndarray], bool]:
-    """:func:`build_tables` through the disk cache; returns ``(tables, was_cached)``."""
+    """:func:`build_tables` through the disk cache; returns ``(tables, was_cached)``.
+
+    Trims are air-relative: built (and keyed) with the environment's wind set to zero, so a
+    scenario's wind neither corrupts the corridor (in a 3.6 m/s wind the hover trim came out
+    level) nor forces a rebuild; the controller takes the wind out itself."""
     s = dict(DEFAULTS, **(settings or {}))
-    return cache.cached(vehicle.params, s, "tailsitter-lqr", lambda: build_tables(vehicle, s))
+    env = vehicle.params[0]
+    wind = env[S.ENV_WIND:S.ENV_WIND + 3].copy()
+    env[S.ENV_WIND:S.ENV_WIND + 3] = 0.0
+    try:
+        return cache.cached(vehicle.params, s, "tailsitter-lqr", lambda: build_tables(vehicle, s))
+    finally:
+        env[S.ENV_WIND:S.ENV_WIND + 3] = wind
 
 
 # --------------------------------------------------------------------------------------------
@@ -303,15 +316,15 @@ class TailsitterController:
       ``v_back`` first (mode 3), then branch 1 (mode 2) down to hover at the points' path
       acceleration, never more than ``back_lead_m_s`` below the airspeed (so the reference
       waits for a vehicle that decelerates late); then hover at 0 m/s;
-    * heading rate-limited to ``heading_rate_deg_s``; attitude ``q_ref = q_z(psi) (x)
+    * heading rate-limited to ``heading_rate_deg_s``; hovering in a wind over 1 m/s (``weathervane``)
+      the heading turns the wing's face to the wind, nose or tail, whichever is nearer; attitude ``q_ref = q_z(psi) (x)
       q_y(theta(V_ref)) (x) q_x(phi)`` with the coordinated-turn bank ``phi = atan(V psi_dot/g)``
       (wing-borne only, at most ``bank_max_deg``, 60 deg/s) and that turn's body rates as the
       rate reference; velocity ``V_ref (cos gamma, 0, -sin gamma)`` in the heading frame plus
       the vertical reference rate; position integrated from it;
-    * altitude: during the back transition the along-track position and the height are free
-      (the reference follows the vehicle, the errors fed back are velocity, attitude, rates);
-      elsewhere the reference returns to the scheduled altitude at most ``climb_rate_m_s``
-      (after the zoom climb of ~39 m, 2 m/s: about 20 s);
+    * altitude: the reference returns to the scheduled altitude at most ``climb_rate_m_s``; during
+      a climbing back transition (``gamma_full_deg`` > 0) the along-track position and the
+      height are free instead (the reference follows the vehicle);
     * horizontal position errors are held to ``leash_m`` by dragging the reference (no wind-up
       of the along-track error when the vehicle lags).
 
@@ -327,7 +340,8 @@ class TailsitterController:
                  physics_rate_hz: int, control_rate_hz: int = 250, settings: dict | None = None,
                  accel_m_s2: float = 1.5, decel_m_s2: float = 1.0, climb_rate_m_s: float = 2.0,
                  heading_rate_deg_s: float = 15.0, leash_m: float = 6.0, switch_m_s: float | None = None,
-                 back_lead_m_s: float = 1.5, bank_max_deg: float = 35.0):
+                 back_lead_m_s: float = 1.5, bank_max_deg: float = 35.0, ki_z_per_s: float = 0.3,
+                 ki_xy_per_s: float = 0.15, i_max_m: float = 4.0, weathervane: bool = True):
         if physics_rate_hz % control_rate_hz:
             raise ValueError("physics_rate_hz must be a multiple of control_rate_hz")
         tables, self.cache_hit = gain_tables(vehicle, settings)
@@ -339,11 +353,16 @@ class TailsitterController:
         self.dv = float(sp[1] - sp[0])
         self.n = len(sp)
         self.v_max = float(sp[-1])
+        self.max_speed_m_s = self.v_max          # the corridor's top: faster setpoints are refused
         self.v_lo = float(sp[int(tables["i_lo"])])
         self.v_hi = float(sp[int(tables["i_hi"])])
         self.v_back = float(sp[int(tables["i_back"])])
         self.pitch = [list(map(float, tables["pitch"][b])) for b in range(2)]
         self.gamma = [list(map(float, tables["gamma"][b])) for b in range(2)]
+        self.back_climbs = bool(np.any(np.abs(tables["gamma"][1]) > 1e-9))
+        self.i_pos = [0.0, 0.0, 0.0]          # position error integrals (heading frame), m s x ki
+        self.ki_z, self.ki_xy, self.i_max = ki_z_per_s, ki_xy_per_s, i_max_m
+        self.weathervane = weathervane
         self.a_transit = (float(tables["accel"][0, int(tables["i_lo"]) + 1]),
                           float(tables["accel"][1, int(tables["i_lo"]) + 1]))
         # back-transit path acceleration per interval [V_i, V_i+1): that of the point above
@@ -486,7 +505,16 @@ class TailsitterController:
         v_prev = self.v_ref
         if dt > 0.0:
             self._advance_speed(t, dt)
-            dpsi = self.head_s.value(t) - self.psi
+            psi_t = self.head_s.value(t)
+            wn0, we0 = self.wind[0], self.wind[1]
+            if self.weathervane and self.mode == 0 and self.v_ref == 0.0 and wn0 * wn0 + we0 * we0 > 1.0:
+                # hovering in a wind: turn the wing's face to it (nose or tail heading along the
+                # wind, whichever is nearer), as PX4's weathervane does; in a quartering wind the
+                # hover otherwise rocks in pitch (+-3 m)
+                psi_w = math.atan2(we0, wn0)
+                a = (psi_w - self.psi + math.pi) % (2.0 * math.pi) - math.pi
+                psi_t = psi_w if abs(a) <= 0.5 * math.pi else psi_w + math.pi
+            dpsi = psi_t - self.psi
             dpsi = (dpsi + math.pi) % (2.0 * math.pi) - math.pi
             lim = self.head_rate * dt
             dpsi = min(max(dpsi, -lim), lim)
@@ -521,14 +549,19 @@ class TailsitterController:
         cps, sps = math.cos(self.psi), math.sin(self.psi)
         d_target = -self.alt_s.value(t)
         in_transit = self.mode in (1, 2)
-        free = self.mode == 2   # back transit: speed and height are the vehicle's
+        free = self.mode == 2 and self.back_climbs   # a climbing back transit: speed and height are the vehicle's
         if free:
             vd_ref = -V * math.sin(ga)
         else:
             vd_ref = min(max(0.5 * (d_target - self.pd), -self.climb_rate), self.climb_rate)
         vh_ref = V * math.cos(ga)
-        self.pn += cps * vh_ref * dt
-        self.pe += sps * vh_ref * dt
+        # the reference flies through the air: trims are air-relative, so a moving reference moves
+        # with the wind as well (a hover reference, V = 0, holds its place over the ground)
+        moving = V > 0.0
+        vref_n = cps * vh_ref + (wn if moving else 0.0)
+        vref_e = sps * vh_ref + (we if moving else 0.0)
+        self.pn += vref_n * dt
+        self.pe += vref_e * dt
         self.pd += vd_ref * dt
         # errors in the heading frame
         if free:
@@ -551,9 +584,22 @@ class TailsitterController:
             self.pe += cps * (ey - ey2)
             ey = ey2
         ez = min(max(dd, -L), L)
+        # integral action on height always and on the ground position in hover: the trims know
+        # no wind, so in a steady wind the vehicle leans and thrusts more than its trim says
+        if free:
+            self.i_pos[2] = 0.0
+        else:
+            self.i_pos[2] = min(max(self.i_pos[2] + self.ki_z * ez * dt, -self.i_max), self.i_max)
+        if moving or in_transit:
+            self.i_pos[0] = self.i_pos[1] = 0.0
+        else:
+            for k, ek in ((0, ex), (1, ey)):
+                self.i_pos[k] = min(max(self.i_pos[k] + self.ki_xy * ek * dt, -self.i_max), self.i_max)
         ui = self._uil
         sc = self.scale
-        e = [ex, ey, ez, cps * vn + sps * ve - vh_ref, -sps * vn + cps * ve, vd - vd_ref]
+        dvn, dve = vn - vref_n, ve - vref_e
+        e = [ex + self.i_pos[0], ey + self.i_pos[1], ez + self.i_pos[2],
+             cps * dvn + sps * dve, -sps * dvn + cps * dve, vd - vd_ref]
         # attitude error 2 vec(q_ref^-1 (x) q), q_ref = q_z(psi) (x) q_y(theta)
         # coordinated-turn feed-forward in wing-borne flight: bank atan(V psi_dot / g), rate
         # limited, and the body rates of that turn as the rate reference

@@ -484,6 +484,7 @@ class TiltwingController:
         self.speeds = c["speed"]
         self.n = len(self.speeds)
         self.speed_list = [float(a) for a in self.speeds]
+        self.max_speed_m_s = float(self.speeds[-1])  # the corridor's top: faster setpoints are refused
         self._sched = [speed, altitude, heading]
         self.theta0 = c["theta"].astype(float)
         self.u0 = c["u"].astype(float)
