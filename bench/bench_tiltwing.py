@@ -23,7 +23,7 @@ def tiltwing_step_us(n_steps: int = 200_000, repeats: int = 5) -> float:
                           "aileron_left": 0.02, "aileron_right": -0.02, "rudder": 0.01,
                           "motor_1": 0.6, "motor_2": 0.6, "motor_3": 0.5, "motor_4": 0.5})
     x0 = v.initial_state(position_N=(0.0, 0.0, -100.0), velocity_N=(12.0, 0.0, 0.0))
-    x0[14:] = v.steady_actuator_states(u)
+    x0[S.I_ACT0:] = v.steady_actuator_states(u)
     x = x0.copy()
     v.step(x, u, 1e-3, 10)          # compile / load the cache
     best = float("inf")

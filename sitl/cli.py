@@ -161,7 +161,7 @@ def _report(res, out: Path, quiet: bool) -> int:
         if f:
             print(f"  final NED [{f['north_m']:.3f}, {f['east_m']:.3f}, {f['down_m']:.3f}] m, "
                   f"pitch {f['pitch_deg']:.1f} deg, airspeed {f['airspeed_m_s']:.2f} m/s, "
-                  f"energy {f['energy_mAh']:.1f} mAh")
+                  f"battery {f['charge_used_mAh']:.0f} mAh used, {f['battery_V']:.2f} V")
         _transition_report(s)
         print(f"  {'ok' if s['ok'] else 'FAILED'}: log {out / 'log.csv'}, summary {out / 'summary.json'}")
     return res.exit_code

@@ -402,7 +402,8 @@ def fly(opts: FlyOptions) -> int:
             print(f"vtol-sitl: error: {e}", file=sys.stderr)
             return 1
         flight.thread.start()
-        res = run_scenario(sc, opts.out, progress=False, stop=flight.stop_check, built=(vehicle, x, source))
+        res = run_scenario(sc, opts.out, progress=False, stop=flight.stop_check, built=(vehicle, x, source),
+                           warn=lambda m: _say(opts, "warning: " + m))
     except KeyboardInterrupt:
         flight.interrupted = True
     finally:

@@ -128,7 +128,8 @@ def plot_run(run_dir: str | Path) -> list[Path]:
               ("attitude, deg", ["roll_deg", "pitch_deg", "yaw_deg"]),
               ("rates, rad/s", ["p_rad_s", "q_rad_s", "r_rad_s"]),
               ("alpha, beta, deg", ["alpha_deg", "beta_deg"]),
-              ("energy, mAh", ["energy_mAh"])]
+              ("battery, V", ["battery_V"]),
+              ("charge used, mAh", ["charge_used_mAh"])]
     out.append(_figure(states, t, d, f"{title}: flight states", run_dir / "states.png"))
     acts = [c for c in d if c.startswith("act_")]
     panels = [(f"{c[4:]}, {units[c[4:]]}" if c[4:] in units else c[4:], [c]) for c in acts]

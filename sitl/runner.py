@@ -27,7 +27,9 @@ from .scenario import Scenario, check_against_vehicle
 BASE_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
                 "qw", "qx", "qy", "qz", "roll_deg", "pitch_deg", "yaw_deg",
                 "p_rad_s", "q_rad_s", "r_rad_s", "airspeed_m_s", "alpha_deg", "beta_deg",
-                "cg_north_m", "cg_east_m", "cg_down_m", "energy_mAh", "power_W"]
+                "cg_north_m", "cg_east_m", "cg_down_m", "charge_used_mAh", "energy_J", "power_W",
+                "battery_V", "battery_A"]
+_I_CHARGE_COL, _I_BATT_V_COL = BASE_COLUMNS.index("charge_used_mAh"), BASE_COLUMNS.index("battery_V")
 
 
 @dataclass
@@ -142,8 +144,41 @@ def log_row(vehicle: Vehicle, t_s: float, x: np.ndarray, u: np.ndarray) -> list[
     xs = x.tolist()
     return ([t_s, *xs[0:10], math.degrees(roll), math.degrees(pitch), math.degrees(yaw), *xs[10:13],
              out[S.OUT_AIRSPEED], math.degrees(out[S.OUT_ALPHA]), math.degrees(out[S.OUT_BETA]),
-             *out[S.OUT_CG_N:S.OUT_CG_N + 3], xs[S.I_CHARGE], out[S.OUT_POWER]]
+             *out[S.OUT_CG_N:S.OUT_CG_N + 3], xs[S.I_CHARGE], xs[S.I_ENERGY], out[S.OUT_POWER],
+             out[S.OUT_BATT_V], out[S.OUT_BATT_A]]
             + xs[S.I_ACT0:] + u.tolist())
+
+
+class BatteryWatch:
+    """The pack over a run, from the log rows: lowest terminal voltage, and when the charge used
+    first reached the rated capacity (``warn`` is told once, when it happens)."""
+
+    def __init__(self, vehicle: Vehicle, warn: Callable[[str], None] | None) -> None:
+        self.capacity_mAh = float(vehicle.capacity_mAh)
+        self.nominal_V = float(vehicle.nominal_voltage_V)
+        self.warn = warn
+        self.min_V = math.inf
+        self.empty_at_s: float | None = None
+
+    def update(self, row: list[float]) -> None:
+        v = row[_I_BATT_V_COL]
+        if v < self.min_V:
+            self.min_V = v
+        if self.empty_at_s is None and row[_I_CHARGE_COL] >= self.capacity_mAh:
+            self.empty_at_s = row[0]
+            if self.warn is not None:
+                self.warn(f"battery empty at t = {row[0]:.1f} s ({self.capacity_mAh:.0f} mAh used): "
+                          "its voltage collapses and the motors lose their thrust")
+
+    def summary(self, final: dict) -> dict:
+        used = final.get("charge_used_mAh")
+        return {"capacity_mAh": self.capacity_mAh, "nominal_voltage_V": self.nominal_V,
+                "charge_used_mAh": used,
+                "remaining_pct": None if used is None else 100.0 * max(0.0, 1.0 - used / self.capacity_mAh),
+                "energy_Wh": None if final.get("energy_J") is None else final["energy_J"] / 3600.0,
+                "min_voltage_V": self.min_V if math.isfinite(self.min_V) else None,
+                "final_voltage_V": final.get("battery_V"),
+                "empty": self.empty_at_s is not None, "empty_at_s": self.empty_at_s}
 
 
 def _first_bad_step(vehicle: Vehicle, x_good: np.ndarray, u: np.ndarray, dt: float, n: int,
@@ -195,6 +230,8 @@ def _builtin_summary(sc: Scenario, summary: dict, x0_ne: tuple[float, float], fi
     out["transition_energy_mAh"] = st.get("energy_mAh")
     c = sc.criteria
     failed = []
+    if summary["battery"]["empty"]:
+        failed.append(f"battery empty at t = {summary['battery']['empty_at_s']:.1f} s")
     limits = (("max_altitude_error_m", c.max_altitude_error_m), ("altitude_lost_m", c.max_altitude_lost_m),
               ("max_sideslip_deg", c.max_sideslip_deg))
     for key, lim in limits:
@@ -252,7 +289,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
     ``stop(t_s)``, called at every log row, may end the run early as a completed one by returning
     the reason (or fail it by raising :class:`SourceError`); ``built`` is what :func:`build` made
     (for a caller that needs the source before the run starts); ``warn(message)`` is told when
-    the log would exceed :data:`LOG_WARN_MB`.
+    the log would exceed :data:`LOG_WARN_MB` and when the battery empties.
 
     Raises :class:`vehicle_models.ConfigError` before anything runs if the scenario does not fit
     its vehicle; any failure after that is reported in the result (exit code 1).
@@ -279,6 +316,12 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
             warn(f"the log will grow to {mb / 1e3:.1f} GB ({rate:.1f} MB per simulated minute at log_rate_hz "
                  f"{sc.log_rate_hz}): lower log_rate_hz or duration_s if that is more than you need")
     log = CsvLog(out / "log.csv", columns)
+    pack = BatteryWatch(vehicle, warn)
+    log_write = log.write
+
+    def write(r: list[float]) -> None:
+        log_write(r)
+        pack.update(r)
     bar = Progress(progress, sc.duration_s)
     t_wall0 = time.perf_counter()
     exit_code, message = 0, "completed"
@@ -286,7 +329,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
     x0_ne = (float(x[0]), float(x[1]))
     try:
         u = source.reset(0, x)
-        log.write(row(0.0, x, u))
+        write(row(0.0, x, u))
         # the compiled stepper itself, not the Python method around it (1.6 µs a call)
         step, params = type(vehicle).step_n_impl, vehicle.params
         period = source.period_steps
@@ -304,7 +347,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
                 exit_code = 1
                 message = (f"state became non-finite at t = {clock.t_s:.6f} s (step {clock.step_index}): "
                            + ", ".join(bad))
-                log.write(row(clock.t_s, x_prev, u))
+                write(row(clock.t_s, x_prev, u))
                 break
             xs_prev = xs
             clock.advance(n)
@@ -315,7 +358,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
             elif h > alt[1]:
                 alt[1] = h
             if k % per_log == 0 or k == n_total:
-                log.write(row(clock.t_s, x, u))
+                write(row(clock.t_s, x, u))
                 bar.update(clock.t_s)
                 if stop is not None:
                     reason = stop(clock.t_s)
@@ -355,7 +398,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
             "simulated_s": clock.t_s,
             "steps": clock.step_index,
             "log_rows": log.rows,
-            "energy_mAh": final.get("energy_mAh"),
+            "battery": pack.summary(final),
             "min_altitude_m": alt[0],
             "max_altitude_m": alt[1],
             "wall_time_s": wall,

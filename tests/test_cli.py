@@ -51,14 +51,14 @@ def test_run_writes_log_and_summary(tmp_path, capsys):
     header = (tmp_path / "o" / "log.csv").read_text().splitlines()[0].split(",")
     for col in ("t_s north_m east_m down_m vn_m_s ve_m_s vd_m_s qw qx qy qz roll_deg pitch_deg "
                 "yaw_deg p_rad_s q_rad_s r_rad_s airspeed_m_s alpha_deg cg_north_m cg_east_m "
-                "cg_down_m energy_mAh act_motor_left act_motor_right act_elevon_left "
+                "cg_down_m charge_used_mAh energy_J battery_V battery_A act_motor_left act_motor_right act_elevon_left "
                 "act_elevon_right").split():
         assert col in header
     rows = (tmp_path / "o" / "log.csv").read_text().splitlines()[1:]
     assert len(rows) == 51                       # 0, 0.02, ..., 1.0 s at 50 Hz
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["ok"] is True and s["steps"] == 1000 and s["simulated_s"] == pytest.approx(1.0)
-    assert s["energy_mAh"] > 0 and s["real_time_factor"] > 0 and s["wall_time_s"] > 0
+    assert s["battery"]["charge_used_mAh"] > 0 and not s["battery"]["empty"] and s["real_time_factor"] > 0 and s["wall_time_s"] > 0
     assert s["final"]["t_s"] == pytest.approx(1.0)
     assert "real time" in out
 

@@ -33,7 +33,7 @@ PW_NOSE, PC_NOSE = (0.691, 0.0, 0.0), (0.335, 0.0, 0.0)
 WING, CANARD = {"RW", "LW", "R1", "R2"}, {"RC", "LC"}
 K_TILT, TAU_TILT, K_MOTOR, I_SPIN = 1.5708, 0.520, 1451.0, 4.71e-5      # Tables 7-8, Table 5 rotor Ixx
 SPIN = {"R1": -1.0, "R2": 1.0, "R3": 1.0, "R4": -1.0}                  # tiltwing.toml (quad-X pattern)
-I_W, I_C, I_M1 = 14, 15, 14 + 7                                          # state indices
+I_W, I_C, I_M1 = S.I_ACT0, S.I_ACT0 + 1, S.I_ACT0 + 7                                         # state indices
 
 
 def frd(p):
@@ -137,7 +137,7 @@ def test_frozen_tilts_equal_rigid_body(tw):
                                **{f"motor_{j + 1}": om[j] / K_MOTOR for j in range(4)}})
         x = tw.initial_state(position_N=(0, 0, -100.0), q_NB=euler_to_quat(0.2, 0.5, -0.7),
                              velocity_N=(4.0, -1.0, 0.5), rates_B=(0.4, -0.7, 0.9))
-        x[14:] = tw.steady_actuator_states(u)
+        x[S.I_ACT0:] = tw.steady_actuator_states(u)
         dx = tw.derivatives(0.0, x, u)
         assert abs(dx[I_W]) < 1e-12 and abs(dx[I_C]) < 1e-12
         _, c, J = composite(x[I_W], x[I_C])
@@ -246,7 +246,7 @@ def test_hover_trim_balances_weight_and_pitch(tw, tmp_path):
     u = v.command_vector({"wing_tilt": 1.0, "canard_tilt": 1.0,
                           **{f"motor_{j + 1}": om[j] / K_MOTOR for j in range(4)}})
     x = v.initial_state(position_N=(0, 0, -50.0))
-    x[14:] = v.steady_actuator_states(u)
+    x[S.I_ACT0:] = v.steady_actuator_states(u)
     dx = v.derivatives(0.0, x, u)
     assert np.abs(dx[3:6]).max() < 1e-4                 # a_x: thrust 2e-4 deg off vertical (U = 1)
     assert np.abs(dx[5]) < 1e-9 and np.abs(dx[10:13]).max() < 1e-9
@@ -266,7 +266,7 @@ def test_hover_trim_with_slipstream_download(tw):
             u = tw.command_vector({"wing_tilt": 1.0, "canard_tilt": 1.0, "motor_1": z[0], "motor_2": z[0],
                                    "motor_3": z[1], "motor_4": z[1]})
             x = tw.initial_state(position_N=(0, 0, -50.0))
-            x[14:] = tw.steady_actuator_states(u)
+            x[S.I_ACT0:] = tw.steady_actuator_states(u)
             d = tw.derivatives(0.0, x, u)
             return [d[5], d[11]]
         z = fsolve(res, [0.6, 0.5], xtol=1e-12)
@@ -286,7 +286,7 @@ def test_free_fall(tw):
     try:
         u = tw.command_vector({"wing_tilt": 1.0, "canard_tilt": 1.0})
         x = tw.initial_state(position_N=(0, 0, -200.0), q_NB=euler_to_quat(0.1, 0.2, 0.3))
-        x[14:] = tw.steady_actuator_states(u)
+        x[S.I_ACT0:] = tw.steady_actuator_states(u)
         q0 = x[6:10].copy()
         tw.step(x, u, 1e-3, 2000)
         assert x[2] == pytest.approx(-200.0 + 0.5 * G * 4.0, abs=1e-9)
@@ -316,7 +316,7 @@ def _aero(tw, V=20.0, alpha_deg=0.0, beta_deg=0.0, rates=(0.0, 0.0, 0.0), **cmds
     v = V * np.array([math.cos(a) * math.cos(b), math.sin(b), math.sin(a) * math.cos(b)])
     u = tw.command_vector(cmds)
     x = tw.initial_state(position_N=(0, 0, -100.0), velocity_N=tuple(v), rates_B=rates)
-    x[14:] = tw.steady_actuator_states(u)
+    x[S.I_ACT0:] = tw.steady_actuator_states(u)
     dx = tw.derivatives(0.0, x, u)
     tw.set_environment(Environment())
     M, c, J = composite(0.0, 0.0)
@@ -352,10 +352,13 @@ def test_energy_eq40(tw):
         om = np.array([1000.0, 900.0, 800.0, 700.0])
         u = tw.command_vector({f"motor_{j + 1}": om[j] / K_MOTOR for j in range(4)})
         x = tw.initial_state(position_N=(0, 0, -100.0))
-        x[14:] = tw.steady_actuator_states(u)
+        x[S.I_ACT0:] = tw.steady_actuator_states(u)
         table = load_apc_table()
         P = sum(prop_thrust_torque(o, 0.0, 1.225, 0.3048, table)[2] for o in om)
-        assert tw.derivatives(0.0, x, u)[13] == pytest.approx(P / (3.6 * 14.8), rel=1e-12)   # mAh/s
+        dx = tw.derivatives(0.0, x, u)
+        assert dx[S.I_ENERGY] == pytest.approx(P, rel=1e-12)               # eq. (40)'s integrand, J/s
+        v = tw.outputs(0.0, x, u)[S.OUT_BATT_V]
+        assert dx[S.I_CHARGE] == pytest.approx(P / (3.6 * v), rel=1e-12)   # mAh/s at the pack's voltage
         assert tw.capacity_mAh == 10400.0
     finally:
         tw.set_environment(Environment())

@@ -12,7 +12,7 @@ from typing import Any
 from .errors import ConfigError, read_toml
 
 UNITS = ("kg", "m", "m2", "kg_m2", "s", "rad", "deg", "N", "Nm", "rad_s", "V", "mAh", "W",
-         "nd", "per_rad", "N_m", "N_s_m", "Nm_s", "Hz", "m_s")
+         "nd", "per_rad", "N_m", "N_s_m", "Nm_s", "Hz", "m_s", "ohm")
 
 
 def load_param_file(path: str | Path) -> dict[str, Any]:

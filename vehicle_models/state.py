@@ -6,8 +6,9 @@ State ``x`` (all vehicles)::
     x[3:6]    v_N      velocity of that point, NED, m/s
     x[6:10]   q_NB     attitude quaternion [w, x, y, z], FRD body -> NED
     x[10:13]  w_B      body rates [p, q, r], rad/s
-    x[13]     charge   battery charge used, mAh
-    x[14:]    actuator states in physical units (rotor speed rad/s, deflection or tilt rad)
+    x[13]     charge   battery charge used, mAh (current through the pack, :mod:`.battery`)
+    x[14]     energy   electrical energy drawn, J
+    x[15:]    actuator states in physical units (rotor speed rad/s, deflection or tilt rad)
 
 Parameters are a tuple ``(scalars, ...)`` of float64 arrays; ``scalars[0:ENV_N]`` is the
 environment, the same for every vehicle, the rest is the vehicle's own.
@@ -25,7 +26,8 @@ I_V0 = 3
 I_Q0 = 6
 I_W0 = 10
 I_CHARGE = 13
-I_ACT0 = 14
+I_ENERGY = 14
+I_ACT0 = 15
 
 # environment slots of params[0]
 ENV_G = 0          # gravity, m/s^2 (down)
@@ -43,7 +45,9 @@ OUT_BETA = 5       # sideslip asin(v/V), rad
 OUT_POWER = 6      # electrical power drawn from the battery, W
 OUT_CG_N = 7       # 7..9 composite CG, NED, m
 OUT_RHO = 10       # air density used, kg/m^3
-OUT_N = 11
+OUT_BATT_V = 11    # battery terminal voltage under the load, V
+OUT_BATT_A = 12    # battery current, A
+OUT_N = 13
 
 
 @dataclass(frozen=True)

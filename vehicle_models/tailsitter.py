@@ -7,8 +7,9 @@ angular momentum is carried explicitly:
 * ``dq/dt = 1/2 q (x) [0, w_B]``                                       (seed eq. 9)
 * ``J dw_B/dt = M_B - w_B x (J w_B + h_B) - dh_B/dt``, ``h_B = sum s_i I_r Omega_i e_x``
   (Euler's equation of airframe + spinning rotors; seed eq. 6 without rotors)
-* ``dOmega_i/dt = (Omega_max u_i - Omega_i)/tau_m``; ``ddelta_j/dt = (delta_max u_j - delta_j)/tau_s``
-* ``dQ/dt = P_elec / (3.6 V_batt)`` mAh/s (paper eq. 40), ``P_elec = sum(Q_i Omega_i)/eta + P_0``.
+* ``dOmega_i/dt = (Omega_max min(u_i, V/V_nom) - Omega_i)/tau_m``; ``ddelta_j/dt = (delta_max u_j - delta_j)/tau_s``
+* ``P_elec = sum(Q_i Omega_i)/eta + P_0`` from the pack (:mod:`.battery`: terminal voltage ``V``
+  under that load, ``dQ/dt = I / 3.6`` mAh/s, ``dE/dt = P_elec`` J/s).
 
 ``F_B`` and ``M_B`` hold everything but gravity: strip aerodynamics (:mod:`.aero`) with the
 propeller slipstream over the inboard strips, propeller thrust and torque from the APC table
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from .jit import jit, jit_inline
 
-from . import aero, contact, integrator, propeller
+from . import aero, battery, contact, integrator, propeller
 from . import state as S
 from .atmosphere import RHO0_KG_M3, isa
 from .frames import quat_derivative, rot_b2n, rot_n2b
@@ -57,7 +58,10 @@ P_PROP_R = P_DELTA_MAX + 1  # 2 x 3 rotor hub positions
 P_SPIN = P_PROP_R + 6       # 2 spin directions (+1: rotation vector along +x_B)
 P_TAU_EL = P_SPIN + 2       # 2 elevon lift effectiveness (shared by that elevon's strips)
 P_REACH = P_TAU_EL + 2      # largest distance of a contact point from the CG, m
-P_N = P_REACH + 1
+P_CAP = P_REACH + 1         # battery capacity, mAh
+P_CELLS = P_CAP + 1         # cells in series
+P_RINT = P_CELLS + 1        # pack internal resistance, ohm
+P_N = P_RINT + 1
 
 # actuator order: motor_left, motor_right, elevon_left, elevon_right
 N_ACT = 4
@@ -68,7 +72,7 @@ NX = S.I_ACT0 + N_ACT
 def _wrench(x, u, params, dx):
     """Forces/moments (body) without gravity; also writes the actuator and charge derivatives.
 
-    Returns ``(F_B[3], M_B[3], h_x, rho, P_elec, v_rel_B[3])`` where ``h_x`` is the rotors' net
+    Returns ``(F_B[3], M_B[3], h_x, rho, P_elec, V_batt, I_batt, v_rel_B[3])`` where ``h_x`` is the rotors' net
     angular momentum along ``x_B`` (kg m^2/s), ``M_B`` already includes the reaction ``-dh/dt``
     and ``v_rel_B`` is the CG's velocity relative to the air.
     """
@@ -80,12 +84,10 @@ def _wrench(x, u, params, dx):
         rho = isa(p[S.ENV_ALT0] - x[2])[2]
     vx, vy, vz = rot_n2b(qw, qx, qy, qz, x[3] - p[S.ENV_WIND], x[4] - p[S.ENV_WIND + 1], x[5] - p[S.ENV_WIND + 2])
 
-    # actuators (first-order lags to saturated commands)
+    # servos: first-order lags to saturated commands (the motors below, once the pack's voltage is known)
     a0 = S.I_ACT0
-    tau_m, tau_s = p[P_TAU_M], p[P_TAU_S]
-    om_max, d_max = p[P_OMEGA_MAX], p[P_DELTA_MAX]
+    tau_s, d_max = p[P_TAU_S], p[P_DELTA_MAX]
     for i in range(2):
-        dx[a0 + i] = (om_max * integrator.clip(u[i], 0.0, 1.0) - x[a0 + i]) / tau_m
         dx[a0 + 2 + i] = (d_max * integrator.clip(u[2 + i], -1.0, 1.0) - x[a0 + 2 + i]) / tau_s
 
     fx = fy = fz = mx = my = mz = 0.0
@@ -94,7 +96,6 @@ def _wrench(x, u, params, dx):
     slip0 = 0.0
     slip1 = 0.0
     h_x = 0.0
-    hdot_x = 0.0
     shaft_w = 0.0
     for i in range(2):
         om = x[a0 + i]
@@ -107,7 +108,6 @@ def _wrench(x, u, params, dx):
         mz -= ry * thrust
         mx -= s * torque          # aerodynamic drag torque on the rotor reaches the airframe
         h_x += s * p[P_ROTOR_I] * om
-        hdot_x += s * p[P_ROTOR_I] * dx[a0 + i]
         shaft_w += max(power, 0.0)
         # slipstream far-wake speed increment, actuator-disk momentum theory
         slip = 0.0
@@ -119,6 +119,15 @@ def _wrench(x, u, params, dx):
             slip0 = slip
         else:
             slip1 = slip
+    p_elec = shaft_w / p[P_ETA] + p[P_P0]
+    v_batt, i_batt = battery.pack_operating_point(x[S.I_CHARGE], p[P_CAP], p[P_CELLS], p[P_RINT], p_elec)
+    dx[S.I_CHARGE] = i_batt / 3.6
+    dx[S.I_ENERGY] = p_elec
+    om_cap = battery.available_speed_fraction(v_batt, p[P_BATT_V])
+    hdot_x = 0.0
+    for i in range(2):
+        dx[a0 + i] = (p[P_OMEGA_MAX] * min(integrator.clip(u[i], 0.0, 1.0), om_cap) - x[a0 + i]) / p[P_TAU_M]
+        hdot_x += p[P_SPIN + i] * p[P_ROTOR_I] * dx[a0 + i]
     mx -= hdot_x
 
     # all strips of one elevon share its effectiveness tau: sin/cos of tau*delta once per elevon
@@ -161,16 +170,14 @@ def _wrench(x, u, params, dx):
     mx += c[3]
     my += c[4]
     mz += c[5]
-    p_elec = shaft_w / p[P_ETA] + p[P_P0]
-    dx[S.I_CHARGE] = p_elec / (3.6 * p[P_BATT_V])
-    return fx, fy, fz, mx, my, mz, h_x, rho, p_elec, vx, vy, vz
+    return fx, fy, fz, mx, my, mz, h_x, rho, p_elec, v_batt, i_batt, vx, vy, vz
 
 
 @jit_inline
 def derivatives_into(t, x, u, params, dx):
     """``dx = f(t, x, u)`` for the tailsitter (time-invariant; ``t`` kept for the interface)."""
     p = params[0]
-    fx, fy, fz, mx, my, mz, h_x, _, _, _, _, _ = _wrench(x, u, params, dx)
+    fx, fy, fz, mx, my, mz, h_x, _, _, _, _, _, _, _ = _wrench(x, u, params, dx)
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     m = p[P_MASS]
     dx[0], dx[1], dx[2] = x[3], x[4], x[5]
@@ -214,7 +221,7 @@ def outputs(t, x, u, params):
     p = params[0]
     out = np.zeros(S.OUT_N)
     scratch = np.empty(NX)
-    fx, fy, fz, _, _, _, _, rho, p_elec, vx, vy, vz = _wrench(x, u, params, scratch)
+    fx, fy, fz, _, _, _, _, rho, p_elec, v_batt, i_batt, vx, vy, vz = _wrench(x, u, params, scratch)
     m = p[P_MASS]
     out[S.OUT_SF_B], out[S.OUT_SF_B + 1], out[S.OUT_SF_B + 2] = fx / m, fy / m, fz / m
     vt = math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -224,6 +231,7 @@ def outputs(t, x, u, params):
     out[S.OUT_POWER] = p_elec
     out[S.OUT_CG_N], out[S.OUT_CG_N + 1], out[S.OUT_CG_N + 2] = x[0], x[1], x[2]
     out[S.OUT_RHO] = rho
+    out[S.OUT_BATT_V], out[S.OUT_BATT_A] = v_batt, i_batt
     return out
 
 
@@ -267,6 +275,9 @@ class Tailsitter(Vehicle):
             p[P_SPIN + i] = r.float(f"propulsion.spin_{side}_nd", -1.0, 1.0)
         p[P_BATT_V] = r.float("battery.voltage_V", 0.1)
         capacity = r.float("battery.capacity_mAh", 1.0)
+        p[P_CAP] = capacity
+        p[P_CELLS] = r.float("battery.cells_nd", 1.0)
+        p[P_RINT] = r.float("battery.internal_resistance_ohm", 0.0)
         p[P_P0] = r.float("battery.avionics_power_W", 0.0)
         p[P_DELTA_MAX] = r.float("elevons.max_deflection_rad", 0.0, 1.2)
         p[P_TAU_S] = r.float("elevons.servo_time_constant_s", 1e-4)
@@ -287,6 +298,7 @@ class Tailsitter(Vehicle):
                                   "one flap chord ratio and aspect ratio for all strips of an elevon")
             p[P_TAU_EL + j] = taus.pop() if taus else 0.0
         self.capacity_mAh = capacity
+        self.nominal_voltage_V = p[P_BATT_V]
         act = (
             S.Actuator("motor_left", "rad/s", 0.0, 1.0, p[P_OMEGA_MAX], p[P_TAU_M]),
             S.Actuator("motor_right", "rad/s", 0.0, 1.0, p[P_OMEGA_MAX], p[P_TAU_M]),

@@ -36,7 +36,9 @@ Propellers: APC 12x5 (:mod:`.propeller`) with the inflow along each rotor's own 
 (``v_rel + w x r + rdot``); thrust ``T a_j`` at the hub, reaction torque ``-lambda_j Q_j a_j``.  Aerodynamics:
 strips (panels) of the wing, canard and fin with NACA 0012 full-range section data (Sheldahl & Klimas), finite
 span, interference factors K_WB, K_CB, control surfaces, wing slipstream and canard downwash (see ``_panel``),
-body drag and rate damping, ground contact (:mod:`.contact`).  Energy: ``dQ/dt = P / (3.6 V)`` mAh/s (eq. 40).
+body drag and rate damping, ground contact (:mod:`.contact`).  Energy: ``dE/dt = P`` J/s and the pack's
+charge ``dQ/dt = I / 3.6`` mAh/s at its terminal voltage under the load (:mod:`.battery`); the paper's
+eq. (40) charge ``E / (3.6 V_nom)`` is what its Table 2 reports.
 
 Limitation of the first-order servo model: the tilt rate ``(k U - delta)/tau`` jumps when the command U changes,
 which physically is an impulsive servo torque; the state (v, w of the main body) does not jump with it, so the
@@ -72,7 +74,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import contact, integrator, propeller
+from . import battery, contact, integrator, propeller
 from . import state as S
 from .aero import flap_theory
 from .atmosphere import isa
@@ -107,11 +109,13 @@ def _slots(*spec):
  P_R12, P_R34, P_SPIN, P_IS, P_D,           # rotor 1-2 hubs from P_w (group frame, 6), rotor 3-4 hubs (6), spins (4)
  P_TW, P_KW, P_WMIN, P_WMAX, P_TC, P_KC, P_CMIN, P_CMAX, P_TS, P_KS, P_TM, P_KM,
  P_V, P_ETA, P_P0, P_KSLIP, P_CDA, P_KDAMP,
- P_CK, P_CC, P_MU, P_CT, P_REACH) = _slots(
+ P_CK, P_CC, P_MU, P_CT, P_REACH,
+ P_CAP, P_CELLS, P_RINT) = _slots(                # battery capacity (mAh), cells in series, resistance (ohm)
     1, 6, 3, 1, 3, 3, 6, 1, 3, 3, 6, 6, 6, 4, 1, 1,
     1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1,
     1, 1, 1, 1, 3, 3,
-    1, 1, 1, 1, 1)
+    1, 1, 1, 1, 1,
+    1, 1, 1)
 P_N = _n
 
 # panel table columns
@@ -249,7 +253,7 @@ def _panel_force(pan, k, naca, rho, ux, uy, uz, ecx, ecy, ecz, enx, eny, enz, de
 def _wrench(x, u, params, dx):
     """External forces/moments about O (body, no gravity) and the actuator/charge derivatives.
 
-    Returns F(3), T_O(3), rho, P_elec, v_rel_B(3).
+    Returns F(3), T_O(3), rho, P_elec, V_batt, I_batt, v_rel_B(3).
     """
     p, pan, naca, apc, pts = params
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
@@ -382,8 +386,15 @@ def _wrench(x, u, params, dx):
     my += c6[4]
     mz += c6[5]
     p_elec = shaft / p[P_ETA] + p[P_P0]
-    dx[S.I_CHARGE] = p_elec / (3.6 * p[P_V])
-    return fx, fy, fz, mx, my, mz, rho, p_elec, vx, vy, vz
+    v_batt, i_batt = battery.pack_operating_point(x[S.I_CHARGE], p[P_CAP], p[P_CELLS], p[P_RINT], p_elec)
+    dx[S.I_CHARGE] = i_batt / 3.6
+    dx[S.I_ENERGY] = p_elec
+    # the ESCs reach the commanded speed while the pack has the headroom (overrides _actuators' motor rows)
+    om_cap = battery.available_speed_fraction(v_batt, p[P_V])
+    for j in range(4):
+        m = a0 + A_M1 + j
+        dx[m] = (p[P_KM] * min(integrator.clip(u[A_M1 + j], 0.0, 1.0), om_cap) - x[m]) / p[P_TM]
+    return fx, fy, fz, mx, my, mz, rho, p_elec, v_batt, i_batt, vx, vy, vz
 
 
 @jit_inline
@@ -417,7 +428,7 @@ def derivatives_into(t, x, u, params, dx):
     """``dx = f(t, x, u)`` of the multi-body tilt-wing (time-invariant)."""
     p = params[0]
     dddw, dddc = _actuators(x, u, p, dx)
-    fx, fy, fz, mx, my, mz, _, _, _, _, _ = _wrench(x, u, params, dx)
+    fx, fy, fz, mx, my, mz, _, _, _, _, _, _, _ = _wrench(x, u, params, dx)
     a0 = S.I_ACT0
     w0, w1, w2 = x[10], x[11], x[12]
     ddw, ddc = dx[a0], dx[a0 + 1]
@@ -551,7 +562,7 @@ def outputs(t, x, u, params):
     out = np.zeros(S.OUT_N)
     scratch = np.empty(NX)
     _actuators(x, u, p, scratch)
-    _, _, _, _, _, _, rho, p_elec, vx, vy, vz = _wrench(x, u, params, scratch)
+    _, _, _, _, _, _, rho, p_elec, v_batt, i_batt, vx, vy, vz = _wrench(x, u, params, scratch)
     # specific force where the IMU sits, the main-body CG (not the composite CG, which moves
     # with the wing): inertial acceleration of O minus gravity, in body axes
     derivatives_into(t, x, u, params, scratch)
@@ -562,6 +573,7 @@ def outputs(t, x, u, params):
     out[S.OUT_ALPHA] = math.atan2(vz, vx)
     out[S.OUT_BETA] = math.asin(vy / vt) if vt > 1e-9 else 0.0
     out[S.OUT_POWER] = p_elec
+    out[S.OUT_BATT_V], out[S.OUT_BATT_A] = v_batt, i_batt
     cx, cy, cz = composite_cg_B(x, params)
     nx_, ny_, nz_ = rot_b2n(x[6], x[7], x[8], x[9], cx, cy, cz)
     out[S.OUT_CG_N], out[S.OUT_CG_N + 1], out[S.OUT_CG_N + 2] = x[0] + nx_, x[1] + ny_, x[2] + nz_
@@ -700,7 +712,10 @@ class Tiltwing(Vehicle):
         p[P_ETA] = r.float("propulsion.motor_esc_efficiency_nd", 0.05, 1.0)
         p[P_KSLIP] = r.float("propulsion.slipstream_factor_nd", 0.0, 1.0)
         p[P_V] = r.float("battery.voltage_V", 0.1)
-        self.capacity_mAh = r.float("battery.capacity_mAh", 1.0)
+        self.capacity_mAh = p[P_CAP] = r.float("battery.capacity_mAh", 1.0)
+        p[P_CELLS] = r.float("battery.cells_nd", 1.0)
+        p[P_RINT] = r.float("battery.internal_resistance_ohm", 0.0)
+        self.nominal_voltage_V = p[P_V]
         p[P_P0] = r.float("battery.avionics_power_W", 0.0)
         a = "actuators."
         p[P_TW] = r.float(a + "wing_tilt_time_constant_s", 1e-4)

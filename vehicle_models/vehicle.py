@@ -223,6 +223,6 @@ class Vehicle:
 
     def state_names(self) -> list[str]:
         return (["north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
-                 "qw", "qx", "qy", "qz", "p_rad_s", "q_rad_s", "r_rad_s", "energy_mAh"]
+                 "qw", "qx", "qy", "qz", "p_rad_s", "q_rad_s", "r_rad_s", "charge_used_mAh", "energy_J"]
                 + [a.column for a in self.actuators])
 

@@ -630,7 +630,8 @@ class TailsitterController:
         ea = (sgn * dx_, sgn * dy_, sgn * dz_)
         e += ea
         e += (x[10] - w_ref[0], x[11] - w_ref[1], x[12] - w_ref[2])
-        e += [x[14] / sc[0] - ui[0], x[15] / sc[1] - ui[1], x[16] / sc[2] - ui[2], x[17] / sc[3] - ui[3]]
+        a0 = S.I_ACT0
+        e += [x[a0] / sc[0] - ui[0], x[a0 + 1] / sc[1] - ui[1], x[a0 + 2] / sc[2] - ui[2], x[a0 + 3] / sc[3] - ui[3]]
         self.e[:] = e
         du = self._Ki.dot(self.e).tolist()
         sat = False

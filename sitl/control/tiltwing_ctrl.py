@@ -606,7 +606,7 @@ class TiltwingController:
         if it != i and e1 < 8.0 and e2 < 0.1 and e3 < 0.1 and e4 < 6.0 and e5 < 1.0 and e6 > 0.5:
             if self.t_first is None:
                 self.t_first = t
-                self.start_x = (x[0], x[1], x[13])
+                self.start_x = (x[0], x[1], x[S.I_ENERGY])
                 self.t_end = None
             self.i = i + (1 if it > i else -1)
             self.t_switch = t
@@ -614,7 +614,7 @@ class TiltwingController:
         elif self.t_first is not None and self.t_end is None and it == i and e1 < SETTLE_SPEED_M_S \
                 and e2 < 0.1 and e3 < 0.1:
             self.t_end = t
-            self.end_x = (x[0], x[1], x[13])
+            self.end_x = (x[0], x[1], x[S.I_ENERGY])
         # --- statistics ---
         self.max_alt_err = max(self.max_alt_err, e4)
         vt2 = ub * ub + vb * vb + wb * wb
@@ -638,7 +638,7 @@ class TiltwingController:
             (n0, e0, q0), (n1, e1, q1) = self.start_x, self.end_x
             out["transition_time_s"] = self.t_end - self.t_first
             out["horizontal_distance_m"] = math.hypot(n1 - n0, e1 - e0)
-            out["energy_mAh"] = q1 - q0
+            out["energy_mAh"] = (q1 - q0) / (3.6 * self.vehicle.nominal_voltage_V)    # eq. (40), as Table 2 counts it
         up = self.i_start is not None and self.speeds[self.i] >= self.speeds[self.i_start]
         ref = PAPER_TABLE2["0_30" if up else "30_0"]
         out["paper_transition_time_s"], out["paper_horizontal_distance_m"], out["paper_energy_mAh"] = ref

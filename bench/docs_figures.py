@@ -1,0 +1,167 @@
+"""Write the figures quoted in README.md and docs/ from the runs and benchmarks that produce them.
+
+Each quoted block sits between ``<!-- figures:NAME -->`` and ``<!-- /figures:NAME -->``; this
+script replaces what is between with what it measures here, and leaves everything else alone:
+
+* ``quickstart`` (README): the output of the README's first command, run now;
+* ``builtin`` (docs/controller.md) and ``table2`` (docs/tiltwing_transition.md): the built-in
+  controller's missions, run now, and the tilt-wing's transitions beside the paper's Table 2;
+* ``px4_summary`` (README) and ``px4_results`` (docs/px4.md): the tables that
+  ``bench/px4_missions.py --md FILE`` wrote (``--px4 FILE`` once per campaign);
+* ``lockstep`` (docs/px4.md): the output of ``bench/bench_px4_lockstep.py`` (``--lockstep FILE``).
+
+    python bench/docs_figures.py [--px4 CAMPAIGN.md ...] [--lockstep LOCKSTEP.txt] [--check]
+
+``--check`` writes nothing and exits 1 when a block would change (the runs are deterministic on
+one machine; another machine's round-off may move the last digit).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICKSTART = ["run", "missions/tiltwing_transition_0_30.toml", "--out", "out/transition"]
+BUILTIN = ("missions/tiltwing_transition_0_30.toml", "missions/tiltwing_transition_30_0.toml",
+           "missions/tailsitter_hover_forward_hover.toml")
+
+
+def _cli(args: list[str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", "import sys; from sitl.cli import main; sys.exit(main())", *args],
+                          cwd=ROOT, capture_output=True, text=True, timeout=1800)
+
+
+def quickstart() -> str:
+    r = _cli(QUICKSTART)
+    if r.returncode != 0:
+        raise SystemExit(f"docs_figures: the quick start failed ({r.returncode}): {r.stderr.strip()}")
+    return "```text\n" + r.stdout.rstrip("\n") + "\n```"
+
+
+def _fmt(v, spec: str, unit: str = "") -> str:
+    return "-" if v is None else f"{v:{spec}}{unit}"
+
+
+def _table2(label: str, s: dict) -> list[str]:
+    comp = s["paper_comparison"]
+    rows = []
+    for key, what, unit, spec in (("transition_time_s", "time to transition", "s", ".1f"),
+                                  ("horizontal_distance_m", "horizontal distance", "m", ".0f"),
+                                  ("transition_energy_mAh", "energy (eq. 40)", "mAh", ".0f")):
+        c = comp[key]
+        rel = "-" if c["relative_difference"] is None else f"{100 * c['relative_difference']:+.0f} %"
+        rows.append(f"| {label} {what} | {c['paper']:.0f} {unit} | {_fmt(c['ours'], spec, ' ' + unit)} | {rel} |")
+    rows.append(f"| {label} altitude error | about +-1 m | max {s['max_altitude_error_m']:.2f} m | |")
+    return rows
+
+
+def builtin() -> tuple[str, str]:
+    """The built-in missions' table (docs/controller.md) and the Table 2 comparison (docs/tiltwing_transition.md)."""
+    t2 = ["| quantity | paper | ours | difference |", "|---|---|---|---|"]
+    rows = ["| scenario | transition | distance, m | energy, mAh (eq. 40) | max altitude error, m | altitude lost, m | "
+            "pack charge used in the run, mAh | paper (Table 2) |", "|---|---|---|---|---|---|---|---|"]
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, sc in enumerate(BUILTIN):
+            out = Path(tmp) / str(i)
+            r = _cli(["run", sc, "--out", str(out), "--quiet"])
+            s = json.loads((out / "summary.json").read_text())
+            if r.returncode != 0:
+                raise SystemExit(f"docs_figures: {sc} failed ({r.returncode}): {s['message']}")
+            comp = s.get("paper_comparison") or {}
+            paper = ""
+            if comp:
+                t2 += _table2("0->30 m/s" if "0_30" in sc else "30->0 m/s", s)
+                p = {k: comp[k]["paper"] for k in comp}
+                paper = (f"{p['transition_time_s']:.0f} s, {p['horizontal_distance_m']:.0f} m, "
+                         f"{p['transition_energy_mAh']:.0f} mAh")
+            rows.append(f"| `{sc}` | {_fmt(s.get('transition_time_s'), '.1f', ' s')} | "
+                        f"{_fmt(s.get('horizontal_distance_m'), '.0f')} | {_fmt(s.get('transition_energy_mAh'), '.0f')} | "
+                        f"{_fmt(s.get('max_altitude_error_m'), '.2f')} | {_fmt(s.get('altitude_lost_m'), '.2f')} | "
+                        f"{s['battery']['charge_used_mAh']:.0f} | {paper} |")
+    return "\n".join(rows), "\n".join(t2)
+
+
+def _campaign(path: Path) -> tuple[str, list[str]]:
+    lines = path.read_text().splitlines()
+    title = lines[0].strip()
+    table = [ln for ln in lines if ln.startswith("|")]
+    if len(table) < 3:
+        raise SystemExit(f"docs_figures: {path} holds no table from bench/px4_missions.py")
+    return title, table
+
+
+def px4_results(files: list[Path]) -> str:
+    parts = []
+    for f in files:
+        title, table = _campaign(f)
+        parts.append(f"{title}:\n\n" + "\n".join(table))
+    return "\n\n".join(parts)
+
+
+def px4_summary(files: list[Path]) -> str:
+    """Passed runs per case and vehicle, one column per campaign."""
+    cols, cells = [], {}
+    for f in files:
+        title, table = _campaign(f)
+        cols.append(title.split(",")[1].strip() if "," in title else title)
+        head = [c.strip() for c in table[0].strip("|").split("|")]
+        iv, ic, ip = head.index("vehicle"), head.index("case"), head.index("passed")
+        for ln in table[2:]:
+            c = [x.strip() for x in ln.strip("|").split("|")]
+            cells.setdefault((c[iv], c[ic]), []).append(c[ip])
+    rows = ["| vehicle | case | " + " | ".join(f"passed, {c}" for c in cols) + " |",
+            "|---|---|" + "---|" * len(cols)]
+    rows += [f"| {v} | {c} | " + " | ".join(p) + " |" for (v, c), p in cells.items()]
+    return "\n".join(rows)
+
+
+def lockstep(path: Path) -> str:
+    return "```text\n" + path.read_text().rstrip("\n") + "\n```"
+
+
+def replace_block(text: str, name: str, body: str) -> str:
+    pat = re.compile(rf"(<!-- figures:{name} [^>]*-->\n)(.*?)(\n<!-- /figures:{name} -->)", re.S)
+    if not pat.search(text):
+        raise SystemExit(f"docs_figures: no block '{name}' in the file")
+    return pat.sub(lambda m: m.group(1) + body + m.group(3), text)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--px4", type=Path, action="append", default=[], help="a table from bench/px4_missions.py --md")
+    ap.add_argument("--lockstep", type=Path, help="the output of bench/bench_px4_lockstep.py")
+    ap.add_argument("--no-runs", action="store_true", help="leave the quick start and built-in blocks alone")
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a block would change")
+    args = ap.parse_args()
+    blocks: dict[str, dict[str, str]] = {"README.md": {}, "docs/controller.md": {}, "docs/px4.md": {},
+                                         "docs/tiltwing_transition.md": {}}
+    if not args.no_runs:
+        blocks["README.md"]["quickstart"] = quickstart()
+        blocks["docs/controller.md"]["builtin"], blocks["docs/tiltwing_transition.md"]["table2"] = builtin()
+    if args.px4:
+        blocks["README.md"]["px4_summary"] = px4_summary(args.px4)
+        blocks["docs/px4.md"]["px4_results"] = px4_results(args.px4)
+    if args.lockstep:
+        blocks["docs/px4.md"]["lockstep"] = lockstep(args.lockstep)
+    changed = []
+    for rel, new in blocks.items():
+        path = ROOT / rel
+        text = path.read_text()
+        out = text
+        for name, body in new.items():
+            out = replace_block(out, name, body)
+        if out != text:
+            changed.append(rel)
+            if not args.check:
+                path.write_text(out)
+    print(("would change: " if args.check else "updated: ") + (", ".join(changed) or "nothing"))
+    return 1 if args.check and changed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
