@@ -181,3 +181,67 @@ def test_figure_eight_is_px4s_unless_the_autopilots_limits_cannot_turn_on_it():
     assert minor - 10.0 < 26.0 ** 2 / (9.80665 * math.tan(math.radians(24.0)))      # and no bigger than needed
     # an autopilot that does not answer: PX4's figure
     assert fe.figure_size(_FakeVehicle({}), _FakeVerdict()) == (150.0, 50.0)
+
+
+class _FakePx4:
+    """The parts of the kit's Vehicle that fly_plan's start and finish checks use, on a clock that
+    advances 0.1 s a poll: PX4 refuses mission mode for the first ``refusals`` requests (as it does
+    right after an upload) and disarms when ``disarm_at`` is reached."""
+
+    def __init__(self, refusals: int, disarm_at: float = 1e9, finished_at: float = 1e9):
+        from types import SimpleNamespace
+        self.t, self.requests, self.arms = 0.0, 0, 0
+        self.refusals, self.disarm_at, self.finished_at = refusals, disarm_at, finished_at
+        self.mode = "HOLD"
+        self.mission_raw = SimpleNamespace(start_mission=self._start, is_mission_finished=lambda: self.t >= finished_at)
+        self.telemetry = SimpleNamespace(flight_mode=lambda: SimpleNamespace(name=self.mode),
+                                         armed=lambda: self.t < self.disarm_at)
+        self.action = SimpleNamespace(arm=self._arm)
+
+    def _start(self):
+        self.requests += 1
+        if self.requests > self.refusals:
+            self.mode = "MISSION"
+
+    def _arm(self):
+        self.arms += 1
+
+    def time_s(self):
+        self.t += 0.1
+        return self.t
+
+    def wait(self, cond, timeout_s, what, since=None, poll_s=0.0):
+        from sitl.missions.kit import Vehicle
+        return Vehicle.wait(self, cond, timeout_s, what, since, poll_s)
+
+
+class _Events:
+    def __init__(self):
+        self.events = []
+
+    def event(self, t, text):
+        self.events.append(text)
+
+
+def test_a_refused_mission_start_is_asked_again_and_a_lasting_refusal_fails():
+    from sitl.missions import fly_plan
+    from sitl.missions.kit import FlightError
+    v, ev = _FakePx4(refusals=1), _Events()
+    fly_plan.start_mission(v, ev)
+    assert v.requests == 2 and v.mode == "MISSION" and any("asking again" in e for e in ev.events)
+    v = _FakePx4(refusals=10)
+    with pytest.raises(FlightError, match="not entered after 3 requests.*HOLD"):
+        fly_plan.start_mission(v, _Events())
+    assert v.requests == fly_plan.MODE_TRIES
+
+
+def test_a_vehicle_disarmed_before_the_mission_s_end_fails_at_once_not_after_the_timeout():
+    from sitl.missions import fly_plan
+    from sitl.missions.kit import FlightError
+    v = _FakePx4(refusals=0, disarm_at=5.0)
+    with pytest.raises(FlightError, match="disarmed at t = 5"):
+        v.wait(fly_plan._finished_while_armed(v), 600.0, "mission finished", poll_s=0.0)
+    assert v.t < 5.0 + fly_plan.DISARMED_GRACE_S + 1.0
+    # a landing that disarms as the mission finishes is a finished mission
+    v = _FakePx4(refusals=0, disarm_at=20.0, finished_at=20.5)
+    assert v.wait(fly_plan._finished_while_armed(v), 600.0, "mission finished", poll_s=0.0) > 20.0

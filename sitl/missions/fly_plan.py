@@ -6,7 +6,9 @@ As PX4's own ``test_vtol_mission`` does: the plan's items are imported with MAVS
 
 Criteria (autopilot time):
 
-* the mission finished (``is_mission_finished``) within ``--timeout`` (default 600 s);
+* PX4 in mission mode after the start (asked up to three times, :func:`start_mission`);
+* the mission finished (``is_mission_finished``) within ``--timeout`` (default 600 s), failed at once
+  if the vehicle disarms before it did;
 * a plan that ends with a landing: disarmed within 120 s of the mission's end, landed within 5 m of
   the landing item (moved with the plan);
 * a transition each way, and at most 5 m lost in each (:func:`sitl.missions.kit.transition_losses`).
@@ -15,12 +17,55 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Callable
 
-from .kit import Monitor, check_transitions, horizontal_distance_m, run
+from .kit import FlightError, Monitor, Vehicle, Verdict, check_transitions, horizontal_distance_m, run
 from .plan import FRAME_GLOBAL_RELATIVE_ALT, load_plan
 
 LAND_RADIUS_M = 5.0
 DISARMED_WITHIN_S = 120.0
+
+
+MODE_TRIES = 3
+MODE_WAIT_S = 2.0
+DISARMED_GRACE_S = 3.0
+
+
+def start_mission(v: Vehicle, verdict: Verdict) -> None:
+    """Start the uploaded mission and see PX4 fly it: right after an upload PX4 can refuse mission
+    mode ("Switching to Mission is currently not available", while its navigator checks the new
+    mission) and still acknowledge the command; ask again, re-arming if its preflight timeout
+    disarmed it meanwhile."""
+    for attempt in range(MODE_TRIES):
+        v.mission_raw.start_mission()
+        try:
+            v.wait(lambda: v.telemetry.flight_mode().name == "MISSION", MODE_WAIT_S, "mission mode")
+            return
+        except FlightError:
+            if attempt == MODE_TRIES - 1:
+                raise FlightError(f"mission mode: not entered after {MODE_TRIES} requests "
+                                  f"(flight mode {v.telemetry.flight_mode().name})") from None
+            verdict.event(v.time_s(), f"not in mission mode ({v.telemetry.flight_mode().name}): asking again")
+            if not v.telemetry.armed():
+                v.action.arm()
+
+
+def _finished_while_armed(v: Vehicle) -> Callable[[], bool]:
+    """``cond`` for ``v.wait``: the mission finished; a FlightError as soon as the vehicle has been
+    disarmed for DISARMED_GRACE_S without finishing (instead of waiting out the whole timeout)."""
+    since: list[float] = []
+
+    def cond() -> bool:
+        if v.mission_raw.is_mission_finished():
+            return True
+        if v.telemetry.armed():
+            since.clear()
+        elif not since:
+            since.append(v.time_s())
+        elif v.time_s() - since[0] > DISARMED_GRACE_S:
+            raise FlightError(f"mission finished: disarmed at t = {since[0]:.1f} s before the mission's end")
+        return False
+    return cond
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,8 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         v.action.arm()
         t0 = v.time_s()
         verdict.event(t0, "mission started")
-        v.mission_raw.start_mission()
-        dt = v.wait(lambda: v.mission_raw.is_mission_finished(), args.timeout, "mission finished", since=t0)
+        start_mission(v, verdict)
+        dt = v.wait(_finished_while_armed(v), args.timeout, "mission finished", since=t0)
         verdict.check("mission finished", True, dt, args.timeout, "s")
         if land is not None:
             t_end = v.time_s()
