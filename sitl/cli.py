@@ -305,7 +305,9 @@ class _DeferInterrupt:
         import threading
         self.hit = False
         self.previous = None
-        if threading.current_thread() is threading.main_thread():
+        # an ignored SIGINT (a background job of a script) stays ignored, here as afterwards
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
             self.previous = signal.signal(signal.SIGINT, self._note)
 
     def _note(self, signum, frame):

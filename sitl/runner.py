@@ -304,7 +304,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
     per_log = sc.physics_rate_hz // sc.log_rate_hz
     chunk = per_log if source.period_steps is None else math.gcd(per_log, source.period_steps)
     extra = list(getattr(source, "log_columns", []))
-    columns = (BASE_COLUMNS + [a.column for a in vehicle.actuators]
+    columns = (BASE_COLUMNS + [a.column for a in vehicle.actuators] + vehicle.rate_columns()
                + [f"cmd_{a.name}" for a in vehicle.actuators] + extra)
     row = (lambda t_s, x, u: log_row(vehicle, t_s, x, u) + source.log_values()) if extra else \
         (lambda t_s, x, u: log_row(vehicle, t_s, x, u))

@@ -20,8 +20,11 @@ def _start(out: Path, cache: Path | None = None) -> subprocess.Popen:
     env = dict(os.environ)
     if cache is not None:
         env["VTOL_SITL_CACHE"] = str(cache)
+    # as from a terminal: a test runner started in the background (`cmd &` in a script) passes
+    # SIGINT on ignored, and Python keeps an ignored SIGINT ignored
     return subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", str(SCENARIO), "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _interrupt(p: subprocess.Popen) -> tuple[str, str]:
@@ -60,3 +63,17 @@ def test_ctrl_c_during_the_run_writes_log_and_summary(tmp_path):
     assert s["exit_code"] == 130 and "interrupted at t = " in s["message"] and 0 < s["simulated_s"] < 125
     rows = (out_dir / "log.csv").read_text().splitlines()
     assert rows[0].startswith("t_s,") and len(rows) > 10
+
+
+def test_an_ignored_sigint_stays_ignored(tmp_path):
+    """A background job's SIGINT is ignored by convention; the command must not take it up while it
+    starts (and exit 130 with nothing done) when it would ignore it afterwards."""
+    p = subprocess.Popen([sys.executable, "-c",
+                          "import os, signal, sys; from sitl.cli import _DeferInterrupt\n"
+                          "d = _DeferInterrupt(); os.kill(os.getpid(), signal.SIGINT); d.restore()\n"
+                          "print(d.hit, signal.getsignal(signal.SIGINT) is signal.SIG_IGN)"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    assert out.split() == ["False", "True"]

@@ -14,7 +14,7 @@ from scipy.optimize import brentq
 
 from vehicle_models import Environment
 from vehicle_models import state as S
-from vehicle_models.frames import euler_to_quat, quat_to_dcm
+from vehicle_models.frames import euler_to_quat, quat_to_dcm, quat_to_euler
 from vehicle_models.propeller import load_apc_table, prop_thrust_torque
 from vehicle_models.tiltwing import DEFAULT_FILE, Tiltwing
 
@@ -34,6 +34,7 @@ WING, CANARD = {"RW", "LW", "R1", "R2"}, {"RC", "LC"}
 K_TILT, TAU_TILT, K_MOTOR, I_SPIN = 1.5708, 0.520, 1451.0, 4.71e-5      # Tables 7-8, Table 5 rotor Ixx
 SPIN = {"R1": -1.0, "R2": 1.0, "R3": 1.0, "R4": -1.0}                  # tiltwing.toml (quad-X pattern)
 I_W, I_C, I_M1 = S.I_ACT0, S.I_ACT0 + 1, S.I_ACT0 + 7                                         # state indices
+I_RW = S.I_ACT0 + 11                                          # wing, canard tilt rates after the 11 actuators
 
 
 def frd(p):
@@ -86,7 +87,7 @@ def composite(dw, dc):
 def momentum_N(x):
     """Total linear momentum and angular momentum about the NED origin, NED, from the state alone."""
     dw, dc = x[I_W], x[I_C]
-    dwd, dcd = (K_TILT * U_MOM[0] - dw) / TAU_TILT, (max(K_TILT * U_MOM[1], -0.17453) - dc) / TAU_TILT
+    dwd, dcd = x[I_RW], x[I_RW + 1]                  # the tilt servos' rates are states
     Rnb = quat_to_dcm(x[6:10])
     w = x[10:13]
     P = np.zeros(3)
@@ -169,26 +170,32 @@ def test_tilting_conserves_momentum_and_stops(tw):
             np.testing.assert_allclose(P, P0, atol=1e-9)
             np.testing.assert_allclose(H, H0, atol=1e-9)
         assert abs(x[I_W] - math.pi / 2) > 0.5          # the wing really moved
-        # zero total momentum: at rest again once the tilts have settled.  The first-order servo's tilt rate
-        # (k U - delta)/tau is set by the command, so "at rest" is the main body moving such that the system's
-        # momentum is zero (the recoil of the already-moving wing and canard); solve the linear 6x6 for it.
-        x = tw.initial_state(position_N=(0, 0, -100.0))
-        x[I_W], x[I_C] = math.pi / 2, math.pi / 2
-        A = np.zeros((6, 6))
-        b = np.concatenate(momentum_N(x))
-        for i, k in enumerate((3, 4, 5, 10, 11, 12)):
-            xe = x.copy()
-            xe[k] += 1.0
-            A[:, i] = np.concatenate(momentum_N(xe)) - b
-        x[[3, 4, 5, 10, 11, 12]] = np.linalg.solve(A, -b)
-        assert np.abs(np.concatenate(momentum_N(x))).max() < 1e-12
+    finally:
+        tw.set_environment(Environment())
+
+
+@pytest.mark.parametrize("u_wing, u_canard", [(1.0, 1.0), (0.2, -0.5)])
+def test_a_tilt_step_from_rest_keeps_the_cg_and_ends_at_rest(tw, u_wing, u_canard):
+    """Nothing external acts (vacuum, no gravity, motors off): whatever the wing and canard do, the
+    composite CG stays where it was and the vehicle is at rest again once they stop.  A tilt rate
+    that jumps with the command (first-order servo) fails this: the step creates momentum."""
+    tw.set_environment(Environment(air_density_kg_m3=0.0, gravity_m_s2=0.0))
+    try:
+        u = tw.command_vector({"wing_tilt": u_wing, "canard_tilt": u_canard})
+        x = tw.initial_state(position_N=(0.0, 0.0, -100.0))
         cg0 = tw.outputs(0.0, x, u)[S.OUT_CG_N:S.OUT_CG_N + 3]
-        tw.step(x, u, 1e-3, 500)
-        moving = np.abs(x[3:6]).max() + np.abs(x[10:13]).max()
-        tw.step(x, u, 1e-3, 8000)
-        assert moving > 1e-3
-        assert np.abs(x[3:6]).max() < 1e-5 and np.abs(x[10:13]).max() < 1e-5
-        np.testing.assert_allclose(tw.outputs(0.0, x, u)[S.OUT_CG_N:S.OUT_CG_N + 3], cg0, atol=1e-8)
+        cg_dev = 0.0
+        for _ in range(100):                                 # 10 s, 19 servo time constants
+            tw.step(x, u, 1e-3, 100)
+            cg_dev = max(cg_dev, float(np.linalg.norm(tw.outputs(0.0, x, u)[S.OUT_CG_N:S.OUT_CG_N + 3] - cg0)))
+        assert abs(x[I_W] - tw.steady_actuator_states(u)[0]) < 1e-4     # the tilts did move and settle
+        assert cg_dev < 0.5e-3
+        assert np.abs(x[S.RATE]).max() < 1e-6 and np.abs(x[I_RW:I_RW + 2]).max() < 1e-6
+        # the main body counter-rotated while the parts swung, and it stays where that left it
+        pitch_end = quat_to_euler(x[S.QUAT])[1]
+        tw.step(x, u, 1e-3, 1000)
+        assert abs(quat_to_euler(x[S.QUAT])[1] - pitch_end) < 1e-6
+        assert abs(pitch_end) > 1e-3
     finally:
         tw.set_environment(Environment())
 
@@ -201,12 +208,14 @@ def test_tilting_spinning_rotor_gives_gyroscopic_moment(tw):
         x[I_W], x[I_C] = dw, 0.0
         u_spin = tw.command_vector({"wing_tilt": 0.0, "motor_1": omega / K_MOTOR})
         x[I_M1] = omega
+        dw_dot = (0.0 - dw) / TAU_TILT                    # the servo at the rate it is heading for
+        x[I_RW] = dw_dot
         x_still = x.copy()
         x_still[I_M1] = 0.0
         d_spin = tw.derivatives(0.0, x, u_spin)
         d_still = tw.derivatives(0.0, x_still, tw.command_vector({"wing_tilt": 0.0}))
         assert abs(d_spin[I_M1]) < 1e-9                   # constant rotor speed
-        dw_dot = (0.0 - dw) / TAU_TILT
+        assert d_spin[I_W] == dw_dot and abs(d_spin[I_RW]) < 1e-12
         # gyroscopic couple on the airframe: -d/dt(h) = -(dw_dot e_y) x (I_r lambda Omega a)
         a = spin_axis("R1", dw)
         moment = -np.cross([0.0, dw_dot, 0.0], I_SPIN * SPIN["R1"] * omega * a)

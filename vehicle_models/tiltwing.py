@@ -29,8 +29,11 @@ with ``w_g = w + ddelta e_y``, ``w_j`` the angular velocity of rotor j's carrier
 out of both rows: it adds ``M g_B`` to the linear and ``S x g_B`` to the angular right-hand side, which the Schur
 step below cancels exactly, so it only adds ``[0, 0, g]`` to ``dv_N/dt``.  The 6x6 system is solved each call by block elimination:
 ``(J_O + [S x]^2/M) w_dot = rhs_2 - S x rhs_1 / M`` (``J_O + [S x]^2 / M`` is the composite inertia about the
-composite CG, a symmetric 3x3 solved by cofactors) and ``a_B = (rhs_1 + S x w_dot)/M``.  First-order actuators
-give ``ddelta = (k U - delta)/tau`` and, with U held over a step, ``dddelta = -ddelta/tau`` (eqs. 32-33).
+composite CG, a symmetric 3x3 solved by cofactors) and ``a_B = (rhs_1 + S x w_dot)/M``.  The tilt servos move
+the wing and canard with a finite acceleration: their rate ``ddelta`` is a state that follows the paper's
+first-order rate ``(k U - delta)/tau`` (eqs. 32-33), limited to ``ddelta_max``, with the servo's own lag
+``tau_a``: ``dddelta = (clip((k U - delta)/tau, +-ddelta_max) - ddelta)/tau_a`` (``tau_a <= tau/4``: no
+overshoot).  Every internal motion therefore starts and stops smoothly and goes through the momentum solve.
 
 Propellers: APC 12x5 (:mod:`.propeller`) with the inflow along each rotor's own axis at its hub
 (``v_rel + w x r + rdot``); thrust ``T a_j`` at the hub, reaction torque ``-lambda_j Q_j a_j``.  Aerodynamics:
@@ -40,10 +43,10 @@ body drag and rate damping, ground contact (:mod:`.contact`).  Energy: ``dE/dt =
 charge ``dQ/dt = I / 3.6`` mAh/s at its terminal voltage under the load (:mod:`.battery`); the paper's
 eq. (40) charge ``E / (3.6 V_nom)`` is what its Table 2 reports.
 
-Limitation of the first-order servo model: the tilt rate ``(k U - delta)/tau`` jumps when the command U changes,
-which physically is an impulsive servo torque; the state (v, w of the main body) does not jump with it, so the
-system's momentum is conserved while U is held (tests) but changes by the recoil of the wing/canard's relative
-momentum at each command step.
+Why the tilt rate is a state: with the paper's first-order servo the tilt rate ``(k U - delta)/tau`` jumps
+when the command changes, an impulsive servo torque the main body's velocity (a state) cannot follow, so every
+command step created momentum (a step from rest drifted the composite CG at 4 mm/s and left the vehicle
+pitching).  The control surfaces carry no mass in the model and stay first-order.
 
 Notes on the paper (checked while deriving the above):
 
@@ -110,12 +113,14 @@ def _slots(*spec):
  P_TW, P_KW, P_WMIN, P_WMAX, P_TC, P_KC, P_CMIN, P_CMAX, P_TS, P_KS, P_TM, P_KM,
  P_V, P_ETA, P_P0, P_KSLIP, P_CDA, P_KDAMP,
  P_CK, P_CC, P_MU, P_CT, P_REACH,
- P_CAP, P_CELLS, P_RINT) = _slots(                # battery capacity (mAh), cells in series, resistance (ohm)
+ P_CAP, P_CELLS, P_RINT,                    # battery capacity (mAh), cells in series, resistance (ohm)
+ P_RMW, P_AW, P_RMC, P_AC) = _slots(        # tilt servos: rate limit (rad/s) and acceleration lag (s), wing, canard
     1, 6, 3, 1, 3, 3, 6, 1, 3, 3, 6, 6, 6, 4, 1, 1,
     1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1,
     1, 1, 1, 1, 3, 3,
     1, 1, 1, 1, 1,
-    1, 1, 1)
+    1, 1, 1,
+    1, 1, 1, 1)
 P_N = _n
 
 # panel table columns
@@ -138,7 +143,9 @@ C_N = 16
 # actuator order (the paper's control vector, eq. 42, reordered as the issue names them)
 A_WING, A_CANARD, A_FLAP, A_ELEV, A_RUD, A_AIL_L, A_AIL_R, A_M1 = 0, 1, 2, 3, 4, 5, 6, 7
 N_ACT = 11
-NX = S.I_ACT0 + N_ACT
+N_RATE = 2                       # tilt rates of the wing and canard servos, after the actuators
+I_RW = S.I_ACT0 + N_ACT
+NX = S.I_ACT0 + N_ACT + N_RATE
 
 
 @jit_inline
@@ -399,19 +406,24 @@ def _wrench(x, u, params, dx):
 
 @jit_inline
 def _actuators(x, u, p, dx):
-    """First-order actuators (eqs. 32-33) into dx; returns the tilt accelerations (U held)."""
+    """Actuators into dx: the tilt servos (rate states, module docstring), first-order surfaces and
+    motors (eqs. 32-33); returns the tilt accelerations."""
     a0 = S.I_ACT0
     cmd_w = integrator.clip(p[P_KW] * integrator.clip(u[A_WING], 0.0, 1.0), p[P_WMIN], p[P_WMAX])
     cmd_c = integrator.clip(p[P_KC] * integrator.clip(u[A_CANARD], -1.0, 1.0), p[P_CMIN], p[P_CMAX])
-    ddw = (cmd_w - x[a0]) / p[P_TW]
-    ddc = (cmd_c - x[a0 + 1]) / p[P_TC]
-    dx[a0] = ddw
-    dx[a0 + 1] = ddc
+    rate_w = integrator.clip((cmd_w - x[a0]) / p[P_TW], -p[P_RMW], p[P_RMW])
+    rate_c = integrator.clip((cmd_c - x[a0 + 1]) / p[P_TC], -p[P_RMC], p[P_RMC])
+    dddw = (rate_w - x[I_RW]) / p[P_AW]
+    dddc = (rate_c - x[I_RW + 1]) / p[P_AC]
+    dx[a0] = x[I_RW]
+    dx[a0 + 1] = x[I_RW + 1]
+    dx[I_RW] = dddw
+    dx[I_RW + 1] = dddc
     for i in range(A_FLAP, A_M1):
         dx[a0 + i] = (p[P_KS] * integrator.clip(u[i], -1.0, 1.0) - x[a0 + i]) / p[P_TS]
     for j in range(4):
         dx[a0 + A_M1 + j] = (p[P_KM] * integrator.clip(u[A_M1 + j], 0.0, 1.0) - x[a0 + A_M1 + j]) / p[P_TM]
-    return -ddw / p[P_TW], -ddc / p[P_TC]
+    return dddw, dddc
 
 
 @jit_inline
@@ -723,6 +735,10 @@ class Tiltwing(Vehicle):
         p[P_WMIN] = r.float(a + "wing_tilt_min_rad", -math.pi, math.pi)
         p[P_WMAX] = r.float(a + "wing_tilt_max_rad", p[P_WMIN], math.pi)
         p[P_TC] = r.float(a + "canard_tilt_time_constant_s", 1e-4)
+        for rate, lag, tau, part in ((P_RMW, P_AW, P_TW, "wing"), (P_RMC, P_AC, P_TC, "canard")):
+            p[rate] = r.float(a + f"{part}_tilt_rate_limit_rad_s", 1e-3)
+            # tau_a <= tau / 4 keeps the servo's two poles real: no overshoot past a tilt stop
+            p[lag] = r.float(a + f"{part}_tilt_acceleration_time_constant_s", 1e-4, 0.25 * p[tau])
         p[P_KC] = r.float(a + "canard_tilt_gain_rad", 0.0)
         p[P_CMIN] = r.float(a + "canard_tilt_min_rad", -math.pi, math.pi)
         p[P_CMAX] = r.float(a + "canard_tilt_max_rad", p[P_CMIN], math.pi)
@@ -750,7 +766,17 @@ class Tiltwing(Vehicle):
         self.control_map = read_control_map(r, act)
         r.check_all_used()
         params = (p, pan, naca, propeller.load_apc_table(), pts)
-        super().__init__(path, act, params, M, pts, k)
+        super().__init__(path, act, params, M, pts, k, rate_states=("wing_tilt", "canard_tilt"))
+
+    def tilt_rate_targets(self, x: np.ndarray, u: np.ndarray) -> tuple[float, float]:
+        """The tilt rates (rad/s) the wing and canard servos are heading for at ``(x, u)``: the
+        paper's first-order ``(k U - delta) / tau`` within the rate limits."""
+        p = self.params[0]
+        a0 = S.I_ACT0
+        cmd_w = min(max(p[P_KW] * min(max(u[A_WING], 0.0), 1.0), p[P_WMIN]), p[P_WMAX])
+        cmd_c = min(max(p[P_KC] * min(max(u[A_CANARD], -1.0), 1.0), p[P_CMIN]), p[P_CMAX])
+        return (min(max((cmd_w - x[a0]) / p[P_TW], -p[P_RMW]), p[P_RMW]),
+                min(max((cmd_c - x[a0 + 1]) / p[P_TC], -p[P_RMC]), p[P_RMC]))
 
     @staticmethod
     def _panels(r, naca, piv_w, piv_c, frd) -> np.ndarray:

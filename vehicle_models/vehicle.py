@@ -113,14 +113,18 @@ class Vehicle:
     outputs_impl: Callable
 
     def __init__(self, path: Path, actuators: Sequence[S.Actuator], params: tuple,
-                 mass_kg: float, contact_points_B: np.ndarray, contact_k_N_m: float):
+                 mass_kg: float, contact_points_B: np.ndarray, contact_k_N_m: float,
+                 rate_states: Sequence[str] = ()):
+        """``rate_states``: actuators whose rate is a state too (servos that move mass, with a finite
+        acceleration), in the order their rates follow the actuator states, rad/s."""
         self.path = Path(path)
         self.actuators = tuple(actuators)
+        self.rate_states = tuple(rate_states)
         self.params = params
         self.mass_kg = mass_kg
         self.contact_points_B = contact_points_B
         self.contact_k_N_m = contact_k_N_m
-        self.n_states = S.n_states(len(self.actuators))
+        self.n_states = S.n_states(len(self.actuators)) + len(self.rate_states)
         self.set_environment(Environment())
 
     # --- environment -----------------------------------------------------------------------
@@ -145,9 +149,14 @@ class Vehicle:
         return u
 
     def steady_actuator_states(self, u: np.ndarray) -> np.ndarray:
-        """Physical actuator states that commands ``u`` settle to."""
+        """Physical actuator states that commands ``u`` settle to, then the servo rates (0): the
+        state vector from ``state.I_ACT0`` on."""
         return np.array([a.scale * min(max(c, a.cmd_min), a.cmd_max)
-                         for a, c in zip(self.actuators, u)])
+                         for a, c in zip(self.actuators, u)] + [0.0] * len(self.rate_states))
+
+    def rate_columns(self) -> list[str]:
+        """Log column names of the servo rate states."""
+        return [f"rate_{name}_rad_s" for name in self.rate_states]
 
     # --- physics ---------------------------------------------------------------------------
     def derivatives(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -224,5 +233,5 @@ class Vehicle:
     def state_names(self) -> list[str]:
         return (["north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
                  "qw", "qx", "qy", "qz", "p_rad_s", "q_rad_s", "r_rad_s", "charge_used_mAh", "energy_J"]
-                + [a.column for a in self.actuators])
+                + [a.column for a in self.actuators] + self.rate_columns())
 

@@ -311,7 +311,8 @@ def reduced_model(vehicle, x0: np.ndarray, u0: np.ndarray, theta0: float):
     U0 = float(np.hypot(x0[3], x0[4]))
     vB0 = np.array([U0 * math.cos(theta0), 0.0, U0 * math.sin(theta0)])
     a0 = S.I_ACT0
-    act0 = x0[a0:]
+    na = len(vehicle.actuators)
+    act0 = x0[a0:a0 + na]
     z0 = np.zeros(21)
     z0[0:3] = vB0
     z0[7] = theta0
@@ -328,8 +329,11 @@ def reduced_model(vehicle, x0: np.ndarray, u0: np.ndarray, theta0: float):
         x[3:6] = R @ z[0:3]
         x[6:10] = q
         x[10:13] = z[3:6]
-        x[a0:] = T_U @ z[10:21]
+        x[a0:a0 + na] = T_U @ z[10:21]
         u = T_U @ v
+        # the design model's tilt servos are the paper's first order: each rate state at the rate
+        # the servo is heading for (its own lag, 0.05 s, is far outside the loop's bandwidth)
+        x[a0 + na:] = vehicle.tilt_rate_targets(x, u)
         f(0.0, x, u, params, dx)
         out = np.empty(21)
         w = z[3:6]
@@ -345,7 +349,7 @@ def reduced_model(vehicle, x0: np.ndarray, u0: np.ndarray, theta0: float):
         out[7] = qq * math.cos(phi) - r * math.sin(phi)
         out[8] = (qq * math.sin(phi) + r * math.cos(phi)) / math.cos(th)
         out[9] = -x[5]
-        out[10:21] = Tinv @ dx[a0:]
+        out[10:21] = Tinv @ dx[a0:a0 + na]
         return out
     return F, z0, v0
 
@@ -491,7 +495,7 @@ class TiltwingController:
         self.theta0_l = [float(a) for a in self.theta0]
         self.u0_l = self.u0.tolist()
         a0 = S.I_ACT0
-        self.act0 = c["x"][:, a0:].astype(float)
+        self.act0 = c["x"][:, a0:a0 + len(vehicle.actuators)].astype(float)
         self.act0_l = self.act0.tolist()
         self.K_long = np.ascontiguousarray(g["K_long"])
         self.K_lat = np.ascontiguousarray(g["K_lat"])
