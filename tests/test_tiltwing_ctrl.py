@@ -133,3 +133,22 @@ def test_hover_heading_and_altitude_setpoints(tables):
     assert yaw == pytest.approx(30.0, abs=0.5)
     assert -x[2] == pytest.approx(105.0, abs=0.1)
     assert math.hypot(x[3], x[4]) < 0.05 and ctrl.i == 0
+
+
+@pytest.mark.parametrize("rel", [1e-12, -1e-12, 1e-9])
+def test_the_corridor_does_not_hinge_on_round_off(tables, rel):
+    """A change of one drag area in its last bits (what another machine's round-off does) must not
+    move a branch: the same trim at every speed, to the flat power optimum's spread.  A validity
+    threshold at the round-off floor, or continuing the wing-borne branch into its fold, chose the
+    raised-canard trim at 22 m/s (29.8 deg wing, 591 W instead of 13.9 deg, 327 W) or moved the
+    branch end from 22 to 18.6 m/s (23 deg of wing tilt, 26 % of power) on such a change."""
+    from vehicle_models.tiltwing import P_CDA
+    _, cor, _ = tables
+    v = Tiltwing()
+    v.params[0][P_CDA] *= 1.0 + rel
+    c = tc.trim_corridor(v)
+    wing = np.degrees(np.abs(c["x"][:, S.I_ACT0] - cor["x"][:, S.I_ACT0]))
+    power = np.abs(c["power"] - cor["power"]) / cor["power"]
+    assert wing.max() < 1.5 and power.max() < 0.06, (cor["speed"][wing.argmax()], wing.max(), power.max())
+    i22 = int(np.flatnonzero(cor["speed"] == 22.0)[0])
+    assert math.degrees(c["x"][i22, S.I_ACT0]) < 20.0          # wing-borne from 22 m/s in both

@@ -15,8 +15,9 @@ Unknowns: pitch theta, wing tilt, canard tilt, wing-rotor speed, front-rotor spe
 * region 2 (U >= ``U_raise`` = 16.7 m/s, where the paper's wing reaches its maximum lift and the canard is
   raised): minimum electrical power over (theta <= 0, canard >= 5 deg) subject to the three equations (SLSQP),
   then polished by the square root solve in (wing tilt, omega_w, omega_f) with theta and canard held, so
-  eq. (43) ends below 1e-20.  Two continuation branches: upwards from U_raise (raised canard) and downwards
-  from the 30 m/s optimum (wing-borne, ends where the wing reaches its maximum lift, ~22 m/s); each speed
+  eq. (43) ends below 1e-20 (a point counts as trimmed below the paper's 1e-10).  Two continuation branches: upwards from U_raise (raised canard) and downwards
+  from the 30 m/s optimum (wing-borne, taken down to ``wingborne_from_m_s`` = 22 m/s, before its fold
+  where the wing reaches its maximum lift); each speed
   takes the lower-power valid one.
 
 Every point starts from the previous one (continuation).  The paper's Nelder-Mead on eq. (43) is measured
@@ -49,13 +50,21 @@ from .setpoints import Schedule
 # settings (all of them enter the cache key)
 
 SETTINGS = {
-    "version": 3,
+    "version": 4,
     "altitude_m": 100.0,
     "U_raise_m_s": 16.7,            # region 2 from here (paper: wing at max lift, canard raised)
     "canard_start_deg": 5.0,        # canard at the start of the transition (paper)
     "theta_max_deg": 0.0,           # region 2: main-body alpha <= 0 (paper: negative body alpha)
     "theta_min_deg": -15.0,
     "front_rotor_min_frac": 0.2,    # trims keep the front rotors >= 20 % of max speed (authority both ways)
+    # a point trims when eq. (43) is below the paper's requirement; the polish reaches ~1e-27, but
+    # a threshold at the round-off floor (it was 1e-20) let one machine's last bits decide whether
+    # the wing-borne branch reaches 22 m/s (591 W raised-canard trim instead of 327 W wing-borne)
+    "trim_cost_max": 1e-10,
+    # the wing-borne branch is taken from this speed up: below it the continuation runs into the
+    # branch's fold (the wing at its maximum lift), where whether the local solver still converges
+    # is decided by round-off (1e-12 of one drag area moved the branch end from 22 to 18.6 m/s)
+    "wingborne_from_m_s": 22.0,
     "cruise_starts": [[0.0, 5.0, 12.0, 0.7, 0.35], [0.0, 12.0, 15.0, 0.9, 0.5], [-4.0, 20.0, 8.0, 0.9, 0.5]],
     "stage2_from_m_s": 2.0,         # Table 3: surfaces active from 2.0 m/s
     # Bryson's rule: maximum acceptable deviations
@@ -188,7 +197,7 @@ def _region2_point(tm, U, z, st, kmax):
     y = _square_solve(tm, U, zs[0], zs[2], [zs[1], zs[3] * 1000.0, zs[4] * 1000.0])
     zn = np.array([zs[0], y[0], zs[2], y[1], y[2]])
     lo = st["front_rotor_min_frac"] * kmax * 0.999
-    if tm.cost(U, *zn) > 1e-20 or not (0.0 <= zn[1] <= 0.5 * math.pi) or zn[4] < lo or zn[3] > kmax:
+    if tm.cost(U, *zn) > st["trim_cost_max"] or not (0.0 <= zn[1] <= 0.5 * math.pi) or zn[4] < lo or zn[3] > kmax:
         return None
     return zn
 
@@ -221,11 +230,12 @@ def trim_corridor(vehicle, settings: dict = SETTINGS) -> dict[str, np.ndarray]:
         yg = _square_solve(tm, speeds[-1], zg[0], zg[2], [zg[1], zg[3] * 1000.0, zg[4] * 1000.0])
         zg = np.array([zg[0], yg[0], zg[2], yg[1], yg[2]])
         pg = tm.power(speeds[-1], *zg)
-        if tm.cost(speeds[-1], *zg) < 1e-20 and (best is None or pg < best):
+        if tm.cost(speeds[-1], *zg) < st["trim_cost_max"] and (best is None or pg < best):
             best, zt = pg, zg
     down = {}
     z = zt
-    for i in range(n - 1, i2 - 1, -1):           # the wing-borne branch, downwards until it ends
+    i_wb = int(np.searchsorted(speeds, st["wingborne_from_m_s"] - 1e-9))
+    for i in range(n - 1, max(i2, i_wb) - 1, -1):   # the wing-borne branch, downwards to its first speed
         zn = _region2_point(tm, speeds[i], z, st, kmax)
         if zn is None:
             break
