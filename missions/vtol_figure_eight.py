@@ -8,7 +8,7 @@ take-off):
 * ``MAV_CMD_DO_FIGURE_EIGHT`` (COMMAND_INT, PX4's own command): centre 200 m north of home, major
   radius 150 m, minor radius 50 m, 20 m above home;
 * PX4's check: the seven points of interest (centre, the lobes' near, far and side points) passed
-  in order, each within a 10 m box, within 120 s; and the track: once the vehicle is on the figure,
+  in order, each within a 10 m box, within 120 s (scaled with a scaled figure); and the track: once the vehicle is on the figure,
   within 10 m of it for 120 s (the distance to its two circles and two crossing tangents);
 then return to launch: disarmed within 120 s, landed within 5 m of home.
 
@@ -116,7 +116,9 @@ def fly_figure(v, verdict, mon, home, major_m: float, minor_m: float, orientatio
                 track_max = max(track_max, distance_to_figure_m(smp.n_m, smp.e_m, major_m, minor_m, orient))
         return (index + 1 == len(order) or bool(out_of_order)) and t_on is not None and \
             v.time_s() >= t_on + TRACK_S
-    v.wait(done, TRACK_S + 120.0, f"{tag}: figure-eight passed and tracked", since=t_fig)
+    # PX4's 120 s for the pass, scaled with the figure (a scaled-up figure is flown at the same speed)
+    pass_s = 120.0 * max(1.0, abs(minor_m) / MINOR_M)
+    v.wait(done, TRACK_S + pass_s, f"{tag}: figure-eight passed and tracked", since=t_fig)
     verdict.check(f"{tag}: points of interest passed in order", not out_of_order and index + 1 == len(order),
                   index + 1, len(order), detail=f"out of order: {out_of_order[:3]}" if out_of_order else None)
     verdict.check(f"{tag}: within 10 m of the figure for 120 s", track_max <= CORRIDOR_M, track_max,
