@@ -99,11 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicles", default="tailsitter,tiltwing")
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--parallel", type=int, default=1)
+    ap.add_argument("--first-instance", type=int, default=FIRST_INSTANCE,
+                    help="PX4 instances from this one (two campaigns side by side: 1 and 7)")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--md", type=Path, default=None, help="also write the table here")
     args = ap.parse_args(argv)
-    if not 1 <= args.parallel <= 9:
-        ap.error("--parallel: 1..9 (PX4 instances 1..9)")
+    if not (1 <= args.parallel and 1 <= args.first_instance and args.first_instance + args.parallel - 1 <= 9):
+        ap.error("--first-instance and --parallel: PX4 instances within 1..9")
     from sitl.px4.launcher import find_build
     build = find_build()
     if build is None:
@@ -112,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     pace_text = "max speed" if pace == ["--max-speed"] else f"speed factor {args.speed_factor:g}"
     jobs = [(v, c, k) for k in range(1, args.runs + 1) for v in args.vehicles.split(",") for c in args.cases.split(",")]
     args.out.mkdir(parents=True, exist_ok=True)
-    free = list(range(FIRST_INSTANCE, FIRST_INSTANCE + args.parallel))
+    free = list(range(args.first_instance, args.first_instance + args.parallel))
     results: list[dict] = []
 
     def work(job):
