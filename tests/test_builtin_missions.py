@@ -34,7 +34,8 @@ def test_tiltwing_mission_parses_with_paper_criteria():
 
 def test_missed_criterion_is_exit_1_with_summary(tmp_path, capsys):
     text = (MISSIONS / "tailsitter_hover_forward_hover.toml").read_text()
-    text = text.replace("max_altitude_lost_m = 5.0", "max_altitude_error_m = 0.01").replace(
+    assert "max_altitude_error_m = 10.0" in text
+    text = text.replace("max_altitude_error_m = 10.0", "max_altitude_error_m = 0.01").replace(
         "duration_s = 100.0", "duration_s = 25.0")
     sc = tmp_path / "strict.toml"
     sc.write_text(text)
