@@ -125,10 +125,10 @@ def lockstep(path: Path) -> str:
 
 
 def replace_block(text: str, name: str, body: str) -> str:
-    pat = re.compile(rf"(<!-- figures:{name} [^>]*-->\n)(.*?)(\n<!-- /figures:{name} -->)", re.S)
+    pat = re.compile(rf"(<!-- figures:{name} [^>]*-->\n)(.*?)\n?(<!-- /figures:{name} -->)", re.S)
     if not pat.search(text):
         raise SystemExit(f"docs_figures: no block '{name}' in the file")
-    return pat.sub(lambda m: m.group(1) + body + m.group(3), text)
+    return pat.sub(lambda m: m.group(1) + body + "\n" + m.group(3), text)
 
 
 def main() -> int:
