@@ -14,6 +14,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from jsbsim_ref import jsbsim_f450_step_us
 
+from vehicle_models import state as S
 from vehicle_models.tiltwing import Tiltwing
 
 

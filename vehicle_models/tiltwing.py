@@ -396,7 +396,7 @@ def _wrench(x, u, params, dx):
     v_batt, i_batt = battery.pack_operating_point(x[S.I_CHARGE], p[P_CAP], p[P_CELLS], p[P_RINT], p_elec)
     dx[S.I_CHARGE] = i_batt / 3.6
     dx[S.I_ENERGY] = p_elec
-    # the ESCs reach the commanded speed while the pack has the headroom (overrides _actuators' motor rows)
+    # motors: the ESCs reach the commanded speed while the pack has the headroom
     om_cap = battery.available_speed_fraction(v_batt, p[P_V])
     for j in range(4):
         m = a0 + A_M1 + j
@@ -405,14 +405,23 @@ def _wrench(x, u, params, dx):
 
 
 @jit_inline
-def _actuators(x, u, p, dx):
-    """Actuators into dx: the tilt servos (rate states, module docstring), first-order surfaces and
-    motors (eqs. 32-33); returns the tilt accelerations."""
+def _tilt_rate_targets(x, u, p):
+    """The tilt rates (rad/s) the wing and canard servos head for: eq. (32)'s first-order
+    ``(k U - delta) / tau`` of the saturated command, within the rate limits."""
     a0 = S.I_ACT0
     cmd_w = integrator.clip(p[P_KW] * integrator.clip(u[A_WING], 0.0, 1.0), p[P_WMIN], p[P_WMAX])
     cmd_c = integrator.clip(p[P_KC] * integrator.clip(u[A_CANARD], -1.0, 1.0), p[P_CMIN], p[P_CMAX])
-    rate_w = integrator.clip((cmd_w - x[a0]) / p[P_TW], -p[P_RMW], p[P_RMW])
-    rate_c = integrator.clip((cmd_c - x[a0 + 1]) / p[P_TC], -p[P_RMC], p[P_RMC])
+    return (integrator.clip((cmd_w - x[a0]) / p[P_TW], -p[P_RMW], p[P_RMW]),
+            integrator.clip((cmd_c - x[a0 + 1]) / p[P_TC], -p[P_RMC], p[P_RMC]))
+
+
+@jit_inline
+def _actuators(x, u, p, dx):
+    """Actuators into dx: the tilt servos (rate states, module docstring) and the first-order
+    surfaces (eq. 33); returns the tilt accelerations.  The motors' rows need the pack's voltage
+    and are written by ``_wrench``."""
+    a0 = S.I_ACT0
+    rate_w, rate_c = _tilt_rate_targets(x, u, p)
     dddw = (rate_w - x[I_RW]) / p[P_AW]
     dddc = (rate_c - x[I_RW + 1]) / p[P_AC]
     dx[a0] = x[I_RW]
@@ -421,8 +430,6 @@ def _actuators(x, u, p, dx):
     dx[I_RW + 1] = dddc
     for i in range(A_FLAP, A_M1):
         dx[a0 + i] = (p[P_KS] * integrator.clip(u[i], -1.0, 1.0) - x[a0 + i]) / p[P_TS]
-    for j in range(4):
-        dx[a0 + A_M1 + j] = (p[P_KM] * integrator.clip(u[A_M1 + j], 0.0, 1.0) - x[a0 + A_M1 + j]) / p[P_TM]
     return dddw, dddc
 
 
@@ -771,12 +778,8 @@ class Tiltwing(Vehicle):
     def tilt_rate_targets(self, x: np.ndarray, u: np.ndarray) -> tuple[float, float]:
         """The tilt rates (rad/s) the wing and canard servos are heading for at ``(x, u)``: the
         paper's first-order ``(k U - delta) / tau`` within the rate limits."""
-        p = self.params[0]
-        a0 = S.I_ACT0
-        cmd_w = min(max(p[P_KW] * min(max(u[A_WING], 0.0), 1.0), p[P_WMIN]), p[P_WMAX])
-        cmd_c = min(max(p[P_KC] * min(max(u[A_CANARD], -1.0), 1.0), p[P_CMIN]), p[P_CMAX])
-        return (min(max((cmd_w - x[a0]) / p[P_TW], -p[P_RMW]), p[P_RMW]),
-                min(max((cmd_c - x[a0 + 1]) / p[P_TC], -p[P_RMC]), p[P_RMC]))
+        return _tilt_rate_targets(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(u, dtype=float),
+                                  self.params[0])
 
     @staticmethod
     def _panels(r, naca, piv_w, piv_c, frd) -> np.ndarray:
