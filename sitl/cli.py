@@ -82,9 +82,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     b.add_argument("--out", help="output directory (default: out/bridge-<vehicle>)")
     b.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    f = _sub(sub, "fly", "fly a vehicle with an autopilot (PX4 SITL), optionally a .plan or MAVSDK script")
+    f = _sub(sub, "fly", "fly a vehicle with an autopilot (PX4 SITL or the built-in one), optionally a .plan or "
+                         "MAVSDK script")
     f.add_argument("--vehicle", default="tailsitter", help="tailsitter, tiltwing or a vehicle TOML file")
-    f.add_argument("--autopilot", default="px4", help="px4 (a PX4 SITL build, see --px4-build)")
+    f.add_argument("--autopilot", default="px4", help="px4 (a PX4 SITL build, see --px4-build) or builtin (the "
+                                                      "reference controller behind a PX4-like MAVLink endpoint)")
     f.add_argument("--px4-build", metavar="DIR",
                    help="PX4 SITL build folder with bin/px4 and etc/ (default $PX4_BUILD_DIR)")
     f.add_argument("--instance", type=int, default=0,
@@ -100,6 +102,8 @@ def _parser() -> argparse.ArgumentParser:
     fm = f.add_mutually_exclusive_group()
     fm.add_argument("--mission", metavar="FILE.plan", help="a QGroundControl plan: uploaded, flown to its end")
     fm.add_argument("--script", metavar="FILE.py", help="a MAVSDK-Python script, run as: python FILE.py URL")
+    f.add_argument("--mavlink", action="append", default=[], metavar="udp://HOST:PORT",
+                   help="builtin: one more MAVLink output (besides 14540+N and 14550), may be repeated")
     f.add_argument("--ready-timeout", type=float, default=120.0,
                    help="wall s for the autopilot to be ready to arm (default 120)")
     f.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
@@ -292,7 +296,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         out=Path(args.out) if args.out else Path("out") / f"fly-{name}", duration_s=args.duration,
         mission=Path(args.mission) if args.mission else None, script=Path(args.script) if args.script else None,
         transport=args.transport, seed=args.seed, ready_timeout_s=args.ready_timeout, quiet=args.quiet,
-        verbose=args.verbose)
+        verbose=args.verbose, mavlink=list(args.mavlink))
     return fly(opts)
 
 

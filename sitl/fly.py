@@ -46,7 +46,7 @@ GCS_BASE_PORT = 18570           # PX4 SITL's GCS link listens on 18570 + instanc
 SHUTDOWN_GRACE_S = 15.0         # wall time PX4 has to shut down while still being stepped
 # flight outputs of an earlier run in the same directory, removed first: a run owns its directory
 OUTPUTS = ("script.log", "verdict.json")        # beside the run's own (runner.clear_outputs)
-AUTOPILOTS = ("px4",)
+AUTOPILOTS = ("px4", "builtin")
 
 
 @dataclass
@@ -67,6 +67,7 @@ class FlyOptions:
     ready_timeout_s: float = 120.0
     quiet: bool = False
     verbose: bool = False
+    mavlink: list[str] = field(default_factory=list)     # builtin: more outputs, udp://HOST:PORT
 
 
 def _say(opts: FlyOptions, msg: str) -> None:
@@ -98,6 +99,14 @@ def check_options(opts: FlyOptions) -> None:
         load_plan(opts.mission)         # a malformed plan is a user error now, not a failed flight later
     if opts.transport not in ("tcp", "udp"):
         raise ConfigError(where, "--transport", f"tcp or udp, got {opts.transport!r}")
+    for url in opts.mavlink:
+        from .autopilot.endpoint import parse_mavlink_url
+        if opts.autopilot != "builtin":
+            raise ConfigError(where, "--mavlink", "only with --autopilot builtin (PX4 has its own mavlink start lines)")
+        try:
+            parse_mavlink_url(url)
+        except ValueError as e:
+            raise ConfigError(where, "--mavlink", str(e)) from None
     for name in opts.params:
         if not name or not all(c.isalnum() or c == "_" for c in name) or len(name) > 16:
             raise ConfigError(where, "--param", f"NAME=VALUE with a PX4 parameter name (A-Z, 0-9, _; at most "
@@ -166,6 +175,10 @@ class Flight:
 
     def endpoints(self) -> str:
         n = self.opts.instance
+        if self.opts.autopilot == "builtin":
+            extra = "".join(f", {u}" for u in self.opts.mavlink)
+            return (f"MAVSDK {self.mavsdk_url()} (system {self.system_id()}); QGroundControl UDP 14550{extra} "
+                    f"(sent from UDP {self.source.endpoint.link.port})")
         return (f"MAVSDK {self.mavsdk_url()} (system {self.system_id()}); QGroundControl UDP {GCS_BASE_PORT + n} "
                 f"(PX4 also sends to UDP 14550)")
 
@@ -208,8 +221,10 @@ class Flight:
                 return
         self.ready_wall_s = time.monotonic() - self.t0_wall
         self.t_ready_s = self.t_sim
-        _say(opts, f"PX4 is ready to arm (t = {self.t_sim:.1f} s); {self.endpoints()}")
-        self._warn_unknown_params()
+        who = "PX4" if opts.autopilot == "px4" else "the built-in autopilot"
+        _say(opts, f"{who} is ready to arm (t = {self.t_sim:.1f} s); {self.endpoints()}")
+        if opts.autopilot == "px4":
+            self._warn_unknown_params()
         cmd = self._flight_command()
         if cmd is None:
             if opts.duration_s is None:
@@ -272,8 +287,9 @@ class Flight:
             reason = self.end_reason
         if reason is None:
             return None
-        if not self.source.counts["lockstep_starts"]:
-            return reason                       # PX4 has not flown: nothing to shut down gracefully
+        counts = getattr(self.source, "counts", None)
+        if not counts or not counts["lockstep_starts"]:
+            return reason           # PX4 has not flown, or the built-in autopilot: nothing to shut down gracefully
         if self.shutdown_at is None:            # PX4 closes its log while it is still stepped
             self.shutdown_at = time.monotonic()
             self.source.stopping = True
@@ -341,11 +357,14 @@ def fly(opts: FlyOptions) -> int:
     from vehicle_models import vehicle_kind
 
     from .px4.launcher import Px4Build, Px4Error, Px4Process
-    from .runner import build, clear_outputs, run_scenario
+    from .runner import build, clear_outputs
     from .scenario import parse_scenario
 
     check_options(opts)
     kind = vehicle_kind(opts.vehicle, "vtol-sitl fly --vehicle")
+    if opts.autopilot == "builtin":
+        from .autopilot.launch import fly_builtin
+        return fly_builtin(opts, kind)
     try:
         px4_build = Px4Build.locate(opts.px4_build)
     except Px4Error as e:
@@ -383,6 +402,27 @@ def fly(opts: FlyOptions) -> int:
     _say(opts, f"simulator {'listening on TCP' if opts.transport == 'tcp' else 'sending to UDP'} "
                f"{source.where()}, {pace}; starting PX4 (airframe {cmap.airframe}) in {px4.workdir}")
 
+    def start_px4() -> int | None:
+        try:
+            px4.start()
+        except Px4Error as e:
+            source.close()
+            print(f"vtol-sitl: error: {e}", file=sys.stderr)
+            return 1
+        return None
+
+    res, early = run_flight(opts, flight, sc, (vehicle, x, source), start_px4)
+    if early is not None:
+        return early
+    return _finish(opts, flight, px4, res)
+
+
+def run_flight(opts: FlyOptions, flight: Flight, sc, built, start=None):
+    """Step the flight to its end with Ctrl-C and SIGTERM handled (the first asks the flight to stop,
+    a second stops at once), the children stopped whatever happens.  ``start()`` starts the
+    autopilot and may return an exit code to give up with.  Returns ``(result, early exit code)``."""
+    from .runner import run_scenario
+
     previous = {}
 
     def on_signal(signum, frame):
@@ -395,29 +435,26 @@ def fly(opts: FlyOptions) -> int:
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
-        try:
-            px4.start()
-        except Px4Error as e:
-            source.close()
-            print(f"vtol-sitl: error: {e}", file=sys.stderr)
-            return 1
+        early = start() if start is not None else None
+        if early is not None:
+            return None, early
         flight.thread.start()
-        res = run_scenario(sc, opts.out, progress=False, stop=flight.stop_check, built=(vehicle, x, source),
+        res = run_scenario(sc, opts.out, progress=False, stop=flight.stop_check, built=built,
                            warn=lambda m: _say(opts, "warning: " + m))
     except KeyboardInterrupt:
         flight.interrupted = True
     finally:
-        for sig, handler in previous.items():
+        for sig in previous:
             signal.signal(sig, signal.SIG_IGN)      # no second interrupt while the children are stopped
         try:
             flight.stop_children()
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-    return _finish(opts, flight, px4, res)
+    return res, None
 
 
-def _finish(opts: FlyOptions, flight: Flight, px4, res) -> int:
+def _finish(opts: FlyOptions, flight: Flight, px4, res, extra: dict | None = None) -> int:
     """Add the flight's part to ``summary.json``, print the outcome, choose the exit code."""
     verdict = _verdict(opts, flight)
     summary_path = opts.out / "summary.json"
@@ -437,25 +474,23 @@ def _finish(opts: FlyOptions, flight: Flight, px4, res) -> int:
                       for c in verdict.get("criteria", []) if not c.get("ok")]
             message = verdict.get("message") or ("criteria not met: " + "; ".join(failed) if failed
                                                   else f"the {verdict['kind']} failed")
-    summary.update({
-        "ok": code == 0, "exit_code": code, "message": message,
-        "flight": {
-            "autopilot": opts.autopilot, "instance": opts.instance, "transport": opts.transport,
-            "ready_to_arm_t_s": flight.t_ready_s, "ready_to_arm_wall_s": flight.ready_wall_s,
-            "px4_exit_code": px4.exit_code, "px4_workdir": str(px4.workdir),
-            "px4_log": str(px4.workdir / "px4.log"), "ulog": [str(p) for p in px4.ulogs()],
-            "params": opts.params, "mavsdk_url": flight.mavsdk_url(),
-            "unknown_parameters": list(px4.console.unknown_params),
-        },
-        "mission": verdict,
-    })
+    block = {"autopilot": opts.autopilot, "instance": opts.instance,
+             "ready_to_arm_t_s": flight.t_ready_s, "ready_to_arm_wall_s": flight.ready_wall_s,
+             "params": opts.params, "mavsdk_url": flight.mavsdk_url()}
+    if opts.autopilot == "px4":
+        block.update({"transport": opts.transport, "px4_exit_code": px4.exit_code, "px4_workdir": str(px4.workdir),
+                      "px4_log": str(px4.workdir / "px4.log"), "ulog": [str(p) for p in px4.ulogs()],
+                      "unknown_parameters": list(px4.console.unknown_params)})
+    block.update(extra or {})
+    summary.update({"ok": code == 0, "exit_code": code, "message": message, "flight": block, "mission": verdict})
     summary_path.write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
     if code not in (0, 130):
         print(f"vtol-sitl: flight failed: {message}", file=sys.stderr)
     if not opts.quiet:
         s = summary
         rtf = s.get("real_time_factor")
-        print(f"{s.get('vehicle', opts.vehicle)} with PX4: {s.get('simulated_s', 0.0):.1f} s simulated"
+        who = "PX4" if opts.autopilot == "px4" else "the built-in autopilot"
+        print(f"{s.get('vehicle', opts.vehicle)} with {who}: {s.get('simulated_s', 0.0):.1f} s simulated"
               + (f", lockstep {rtf:.1f}x real time" if rtf else "") + f"; {message}")
         for c in verdict.get("criteria", []):
             mark = "ok " if c.get("ok") else "NOT"
@@ -464,6 +499,6 @@ def _finish(opts: FlyOptions, flight: Flight, px4, res) -> int:
             lim = c.get("limit")
             print(f"  {mark} {c['name']}: {fig}" + (f" (limit {lim})" if lim is not None else "")
                   + (f" {c['unit']}" if c.get("unit") else ""))
-        print(f"  {'ok' if code == 0 else 'FAILED'}: log {opts.out / 'log.csv'}, summary {summary_path}, "
-              f"PX4 console {px4.workdir / 'px4.log'}")
+        tail = f", PX4 console {px4.workdir / 'px4.log'}" if opts.autopilot == "px4" else ""
+        print(f"  {'ok' if code == 0 else 'FAILED'}: log {opts.out / 'log.csv'}, summary {summary_path}{tail}")
     return code

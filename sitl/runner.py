@@ -56,7 +56,13 @@ def _physics_cached(kind: str) -> bool:
 
 
 def build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
-    """Vehicle (with the scenario's environment), initial state and actuator source."""
+    """Vehicle (with the scenario's environment), initial state and actuator source; a Ctrl-C while
+    it compiles is raised when it has (:class:`sitl.status.deferred_interrupt`)."""
+    with status.deferred_interrupt():
+        return _build(sc)
+
+
+def _build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
     from vehicle_models import vehicle_kind
     kind = vehicle_kind(sc.vehicle, sc.path)
     if not _physics_cached(kind):
@@ -308,7 +314,8 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
                + [f"cmd_{a.name}" for a in vehicle.actuators] + extra)
     row = (lambda t_s, x, u: log_row(vehicle, t_s, x, u) + source.log_values()) if extra else \
         (lambda t_s, x, u: log_row(vehicle, t_s, x, u))
-    if warn is not None and sc.controller_kind != "external":     # an autopilot's run is as long as it flies
+    open_ended = sc.controller_kind == "external" or getattr(source, "open_ended", False)
+    if warn is not None and not open_ended:         # an autopilot's run is as long as it flies
         rows = sc.duration_s * sc.log_rate_hz
         mb = rows * 11.0 * len(columns) / 1e6        # about 11 bytes a number with its comma
         if mb > LOG_WARN_MB:

@@ -50,3 +50,30 @@ def done() -> None:
         sys.stderr.write("\r\x1b[K")
         sys.stderr.flush()
         _shown = False
+
+
+class deferred_interrupt:
+    """``with deferred_interrupt():`` holds a Ctrl-C until the block has finished, then raises it
+    (KeyboardInterrupt).  For compiling: an interrupt that lands inside numba's (llvmlite's)
+    ctypes callbacks is swallowed there with a traceback and can leave the process to crash
+    later (seen: SIGSEGV).  Only where Python's own handler is installed, in the main thread."""
+
+    def __enter__(self):
+        import signal
+        import threading
+        self.hit, self.previous = False, None
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self.previous = signal.signal(signal.SIGINT, self._note)
+        return self
+
+    def _note(self, signum, frame):
+        self.hit = True
+
+    def __exit__(self, *exc):
+        import signal
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+        if self.hit and exc[0] is None:
+            raise KeyboardInterrupt
+        return False

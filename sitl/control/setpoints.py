@@ -38,3 +38,21 @@ class Schedule:
     @property
     def final(self) -> float:
         return self._v[-1]
+
+
+class Live:
+    """A setpoint that another object sets as it goes (the guidance layer of
+    :mod:`sitl.autopilot`): ``value(t_s)`` is the last value ``set``, whatever ``t_s``."""
+
+    def __init__(self, v: float = 0.0):
+        self.v = float(v)
+
+    def set(self, v: float) -> None:
+        self.v = float(v)
+
+    def value(self, t_s: float) -> float:
+        return self.v
+
+    @property
+    def final(self) -> float:
+        return self.v

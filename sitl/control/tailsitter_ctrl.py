@@ -384,6 +384,11 @@ class TailsitterController:
         self.bank_max = math.radians(bank_max_deg)
         self.bank_rate = math.radians(60.0)
         self.v_air = 0.0
+        # hover target (north, east) m or None: set by a guidance layer (sitl.autopilot); in hover
+        # the reference moves to it at most hover_speed_m_s, accelerating at hover_accel_m_s2
+        self.hover_target: tuple[float, float] | None = None
+        self.hover_speed_m_s, self.hover_accel_m_s2 = 2.0, 1.0
+        self._hv = [0.0, 0.0]
         self.e = np.zeros(NE)
         self._Ki = np.zeros((NU, NE))
         self._ui = np.zeros(NU)
@@ -471,9 +476,29 @@ class TailsitterController:
         self.v_ref = v
         self.branch = 1 if self.mode == 2 else 0
 
+    def _hover_velocity(self, dt: float) -> tuple[float, float]:
+        """The hover reference's velocity towards ``hover_target`` (m/s, N and E): at most
+        ``hover_speed_m_s``, slowing as ``sqrt(2 a d)`` so that it stops there, its change limited
+        to ``hover_accel_m_s2``."""
+        tn, te = self.hover_target
+        dn, de = tn - self.pn, te - self.pe
+        d = math.hypot(dn, de)
+        a = self.hover_accel_m_s2
+        if d > 1e-6:
+            s = min(self.hover_speed_m_s, math.sqrt(2.0 * 0.5 * a * d), d / dt)
+            wn, we = s * dn / d, s * de / d
+        else:
+            wn = we = 0.0
+        lim = a * dt
+        hv = self._hv
+        hv[0] += min(max(wn - hv[0], -lim), lim)
+        hv[1] += min(max(we - hv[1], -lim), lim)
+        return hv[0], hv[1]
+
     def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
         t = t_us * 1e-6
         self._reset_stats()
+        self._hv = [0.0, 0.0]
         self.t_prev = t
         self.psi = self.head_s.value(t)
         c, s = math.cos(self.psi), math.sin(self.psi)
@@ -560,6 +585,10 @@ class TailsitterController:
         moving = V > 0.0
         vref_n = cps * vh_ref + (wn if moving else 0.0)
         vref_e = sps * vh_ref + (we if moving else 0.0)
+        if self.hover_target is not None and not moving and not in_transit and dt > 0.0:
+            vref_n, vref_e = self._hover_velocity(dt)
+        else:
+            self._hv[0] = self._hv[1] = 0.0
         self.pn += vref_n * dt
         self.pe += vref_e * dt
         self.pd += vd_ref * dt

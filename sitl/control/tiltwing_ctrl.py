@@ -485,10 +485,19 @@ class TiltwingController:
     """
 
     def __init__(self, vehicle, speed: Schedule, altitude: Schedule, heading: Schedule,
-                 physics_rate_hz: int, control_rate_hz: int = 250):
+                 physics_rate_hz: int, control_rate_hz: int = 250, ramp_m_s2: float | None = None):
         if physics_rate_hz % control_rate_hz:
             raise ValueError("physics_rate_hz must be a multiple of control_rate_hz")
         self.vehicle = vehicle
+        self.ramp = ramp_m_s2
+        self.u_ref = 0.0
+        # hover target (north, east) m or None: set by a guidance layer (sitl.autopilot); at the
+        # hover trim a velocity towards it, k_hover (d) at most hover_speed_m_s, is the reference
+        self.hover_target: tuple[float, float] | None = None
+        self.hover_speed_m_s, self.hover_accel_m_s2, self.k_hover_per_s = 2.0, 1.0, 0.4
+        self.ki_hover_per_s2 = 0.05
+        self._hv = [0.0, 0.0]
+        self._hi = [0.0, 0.0]
         self.log_columns: list[str] = ["eps1", "eps2", "eps3", "eps4", "eps5", "eps6", "U_index", "U_ref_m_s"]
         self.speed, self.altitude, self.heading = speed, altitude, heading
         self.period_steps = physics_rate_hz // control_rate_hz
@@ -545,9 +554,32 @@ class TiltwingController:
         self.i_start = None
         self.n_switch = 0
 
+    def _hover_velocity_B(self, x: list) -> tuple[float, float, float]:
+        """The velocity reference towards ``hover_target`` in body axes (m/s): ``k_hover`` times the
+        horizontal distance, at most ``hover_speed_m_s``, its change limited to ``hover_accel_m_s2``."""
+        tn, te = self.hover_target
+        dn, de = tn - x[0], te - x[1]
+        # proportional on the distance, plus an integral (at most 1 m/s): the hover trim's LQR
+        # follows a forward velocity weakly
+        hi = self._hi
+        hi[0] = min(max(hi[0] + self.ki_hover_per_s2 * dn * self.dt, -1.0), 1.0)
+        hi[1] = min(max(hi[1] + self.ki_hover_per_s2 * de * self.dt, -1.0), 1.0)
+        dn, de = self.k_hover_per_s * dn + hi[0], self.k_hover_per_s * de + hi[1]
+        d = math.hypot(dn, de)
+        s = min(self.hover_speed_m_s, d)
+        wn, we = (s * dn / d, s * de / d) if d > 1e-6 else (0.0, 0.0)
+        lim = self.hover_accel_m_s2 * self.dt
+        hv = self._hv
+        hv[0] += min(max(wn - hv[0], -lim), lim)
+        hv[1] += min(max(we - hv[1], -lim), lim)
+        return rot_n2b(x[6], x[7], x[8], x[9], hv[0], hv[1], 0.0)
+
     def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
+        self._hv = [0.0, 0.0]
+        self._hi = [0.0, 0.0]
         self.wind = [float(w) for w in self.vehicle.params[0][S.ENV_WIND:S.ENV_WIND + 3]]
         self.i = self._index_of(math.hypot(x[3] - self.wind[0], x[4] - self.wind[1]))
+        self.u_ref = self.speed_list[self.i]
         self.i_start = self.i
         self.t_switch = t_us * 1e-6
         self.vb_prev = None
@@ -573,6 +605,12 @@ class TiltwingController:
         du = ub - U0 * math.cos(th0)
         dv = vb
         dw = wb - U0 * math.sin(th0)
+        if self.hover_target is not None and i == 0:
+            cu, cv, cw = self._hover_velocity_B(x)
+            du, dv, dw = du - cu, dv - cv, dw - cw
+        else:
+            self._hv[0] = self._hv[1] = 0.0
+            self._hi[0] = self._hi[1] = 0.0
         dth = th - th0
         dpsi = _wrap(psi - psp)
         dh = h - hsp
@@ -617,7 +655,25 @@ class TiltwingController:
         ep = self.eps
         ep[0], ep[1], ep[2], ep[3], ep[4], ep[5] = e1, e2, e3, e4, e5, e6
         it = self._index_of(self._sched[0].value(t))
-        if it != i and e1 < 8.0 and e2 < 0.1 and e3 < 0.1 and e4 < 6.0 and e5 < 1.0 and e6 > 0.5:
+        if self.ramp is not None:
+            # the guidance's scheduler: the trim index follows a speed reference ramped at
+            # ramp_m_s2 towards the setpoint (no settling gates: a transition in seconds)
+            tgt = self.speed_list[it]
+            step = self.ramp * self.dt
+            self.u_ref = min(self.u_ref + step, tgt) if tgt > self.u_ref else max(self.u_ref - step, tgt)
+            it = self._index_of(self.u_ref)
+            if it != i:
+                if self.t_first is None:
+                    self.t_first = t
+                    self.start_x = (x[0], x[1], x[S.I_ENERGY])
+                    self.t_end = None
+                self.i = it
+                self.t_switch = t
+                self.n_switch += 1
+            elif self.t_first is not None and self.t_end is None and self.u_ref == tgt and e1 < SETTLE_SPEED_M_S:
+                self.t_end = t
+                self.end_x = (x[0], x[1], x[S.I_ENERGY])
+        elif it != i and e1 < 8.0 and e2 < 0.1 and e3 < 0.1 and e4 < 6.0 and e5 < 1.0 and e6 > 0.5:
             if self.t_first is None:
                 self.t_first = t
                 self.start_x = (x[0], x[1], x[S.I_ENERGY])

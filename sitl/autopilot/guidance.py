@@ -1,0 +1,761 @@
+"""Guidance: what the vehicle is doing (mode, VTOL state, landed state) and where it is going, as a
+small explicit state machine over the built-in controllers' setpoints.
+
+The guidance runs in the simulation thread every ``period_s`` of simulated time (no wall clock),
+reads the vehicle's state (the reference autopilot flies on the true state: it tests missions
+and protocols, not estimators) and writes the controller's live setpoints: speed (m/s along the
+heading), altitude (m above home), heading (rad) and, in hover, a horizontal target
+(``hover_target``, N/E m).
+
+Modes (PX4's names and meanings): ``HOLD`` (hover over a point, or a fixed-wing loiter circle of
+``NAV_LOITER_RAD``), ``TAKEOFF`` (vertical, to ``MIS_TAKEOFF_ALT``), ``MISSION``, ``RTL`` (climb to
+``RTL_RETURN_ALT``, fly home, back-transition so as to stop over home, land), ``LAND`` (vertical).
+Each mode is a sequence of *tasks* (:class:`Climb`, :class:`Goto`, :class:`Loiter`,
+:class:`Transition`, :class:`Land`), each of which sets the setpoints of one step and says when it is
+done.  VTOL states: ``MC``, ``TRANSITION_TO_FW``, ``FW``, ``TRANSITION_TO_MC``; the front transition
+ends when the controller is wing-borne and the airspeed has reached ``VT_ARSP_TRANS``.
+
+Path following (fixed-wing): straight lines and orbits by vector fields (Beard & McLain, *Small
+Unmanned Aircraft*, 2012, ch. 10: ``chi_c = chi_q - chi_inf 2/pi atan(k e_py)`` on a line,
+``chi_c = phi + lambda (pi/2 + atan(k_orbit (d - rho) / rho))`` on an orbit), the heading corrected for
+the wind's cross component (``psi = chi - asin(w_perp / V_a)``); a waypoint is reached within
+``max(NAV_ACC_RAD, R tan(turn / 2))`` (the turn's anticipation, ``R = V^2 / (g tan FW_R_LIM)``) or once
+passed.  Hover flight moves the controller's hover target at ``MPC_XY_CRUISE`` at most.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from vehicle_models.frames import quat_to_euler
+
+from .params import ParamTable
+
+G = 9.80665
+MC, FW, TO_FW, TO_MC = "MC", "FW", "TRANSITION_TO_FW", "TRANSITION_TO_MC"
+ON_GROUND, IN_AIR, TAKING_OFF, LANDING = "ON_GROUND", "IN_AIR", "TAKEOFF", "LANDING"
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass
+class NavState:
+    """The vehicle as the guidance sees it (SI, NED from home)."""
+    t: float
+    n: float
+    e: float
+    h: float                    # height above home, m
+    vn: float
+    ve: float
+    vd: float
+    yaw: float                  # rad
+    airspeed: float
+    wind_n: float
+    wind_e: float
+
+    @property
+    def ground_speed(self) -> float:
+        return math.hypot(self.vn, self.ve)
+
+
+# --- the vehicles: what the guidance needs to know of each controller ------------------------------------
+class Airframe:
+    """The guidance's view of one vehicle's built-in controller (``ctrl``): its live setpoints and
+    the tests of its flight phase."""
+    kind = ""
+    TRAVEL_BY_HEADING = False
+    MC_DECEL_M_S2 = 0.5
+    BACK_DECEL_M_S2 = 2.0       # mean deceleration of its back transition (VT_B_DEC_MSS default)
+
+    def __init__(self, ctrl, params: ParamTable):
+        from ..control.setpoints import Live
+        self.ctrl, self.params = ctrl, params
+        self.speed, self.alt, self.heading = Live(0.0), Live(0.0), Live(0.0)
+        self._bind()
+
+    def _bind(self) -> None:
+        raise NotImplementedError
+
+    def mc_speed_max(self) -> float:
+        raise NotImplementedError
+
+    def fw_speed_range(self) -> tuple[float, float]:
+        raise NotImplementedError
+
+    def wingborne(self, st: NavState) -> bool:
+        raise NotImplementedError
+
+    def hovering(self, st: NavState) -> bool:
+        raise NotImplementedError
+
+    def heading_rate_max(self, fw: bool, v: float) -> float | None:
+        """The guidance's rate limit on heading (rad/s), None when the controller limits it."""
+        return None
+
+    HEADING_LAG_S = 0.5         # the yaw's lag behind a heading ramp
+
+    def turn_rate_max(self, v: float) -> float:
+        """The turn rate (rad/s) at airspeed ``v``: a coordinated turn at the bank limit
+        (``FW_R_LIM`` and the controller's own), at most the controller's heading rate."""
+        bank = min(math.radians(self.params["FW_R_LIM"]), self.bank_max())
+        rate = G * math.tan(bank) / max(v, 1.0)
+        lim = getattr(self.ctrl, "head_rate", None)
+        return min(rate, lim) if lim else rate
+
+    def turn_rate_plan(self, v: float) -> float:
+        """Turn rate (rad/s) that paths are planned with at airspeed ``v``: 80 % of
+        :meth:`turn_rate_max`, a margin for the path follower's corrections."""
+        return 0.8 * self.turn_rate_max(v)
+
+    def bank_max(self) -> float:
+        return math.radians(35.0)
+
+    def set_hover_target(self, ne: tuple[float, float] | None, speed: float) -> None:
+        self.ctrl.hover_target = ne
+        self.ctrl.hover_speed_m_s = speed
+
+
+class TailsitterAirframe(Airframe):
+    kind = "tailsitter"
+    BACK_DECEL_M_S2 = 1.1       # measured: 115 m from 16 m/s (it levels at v_back first)
+
+    def _bind(self) -> None:
+        c = self.ctrl
+        c.speed_s, c.alt_s, c.head_s = self.speed, self.alt, self.heading
+
+    def mc_speed_max(self) -> float:
+        return max(0.5, min(self.params["MPC_XY_CRUISE"], self.ctrl.v_lo))
+
+    def fw_speed_range(self) -> tuple[float, float]:
+        return self.ctrl.v_hi, self.ctrl.v_max
+
+    def wingborne(self, st: NavState) -> bool:
+        c = self.ctrl
+        return c.mode == 0 and c.v_ref >= c.v_hi and st.airspeed >= min(self.params["VT_ARSP_TRANS"], c.v_hi)
+
+    def hovering(self, st: NavState) -> bool:
+        c = self.ctrl
+        return c.mode == 0 and c.v_ref == 0.0 and st.airspeed < 2.0
+
+    def bank_max(self) -> float:
+        return self.ctrl.bank_max
+
+
+class TiltwingAirframe(Airframe):
+    kind = "tiltwing"
+    TRAVEL_BY_HEADING = True    # its hover trim holds the forward speed weakly (0.75 of 3 m/s)
+    BACK_DECEL_M_S2 = 2.8       # measured: 120 m from 26 m/s
+    RAMP_UP_M_S2 = 6.0          # the index's speed ramp (sitl.control.tiltwing_ctrl, ramp_m_s2)
+
+    def _bind(self) -> None:
+        c = self.ctrl
+        c._sched = [self.speed, self.alt, self.heading]
+        c.speed, c.altitude, c.heading = self.speed, self.alt, self.heading
+        c.ramp = self.RAMP_UP_M_S2
+
+    def mc_speed_max(self) -> float:
+        return max(0.5, min(self.params["MPC_XY_CRUISE"], 5.0))
+
+    def fw_speed_range(self) -> tuple[float, float]:
+        return 22.0, self.ctrl.max_speed_m_s
+
+    def wingborne(self, st: NavState) -> bool:
+        return self.ctrl.u_ref >= self.params["VT_ARSP_TRANS"] and st.airspeed >= self.params["VT_ARSP_TRANS"]
+
+    def hovering(self, st: NavState) -> bool:
+        return self.ctrl.u_ref == 0.0 and st.airspeed < 2.0
+
+    # the LQR turns flat (no bank reference): a heading ramp faster than 8 deg/s at 26 m/s leaves
+    # 15 deg of sideslip (measured); paths are planned at 60 % of it, which leaves the lag of the
+    # yaw behind its ramp (about 2.5 s) a margin
+    FW_HEADING_RATE = math.radians(8.0)
+
+    def heading_rate_max(self, fw: bool, v: float) -> float | None:
+        if not fw:
+            return math.radians(10.0)
+        return min(G * math.tan(math.radians(self.params["FW_R_LIM"])) / max(v, 1.0), self.FW_HEADING_RATE)
+
+    HEADING_LAG_S = 2.5         # measured: the yaw behind an 8 deg/s heading ramp at 26 m/s
+
+    def turn_rate_max(self, v: float) -> float:
+        return self.heading_rate_max(True, v)
+
+    def turn_rate_plan(self, v: float) -> float:
+        return 0.7 * self.heading_rate_max(True, v)
+
+
+def make_airframe(kind: str, ctrl, params: ParamTable) -> Airframe:
+    return {"tailsitter": TailsitterAirframe, "tiltwing": TiltwingAirframe}[kind](ctrl, params)
+
+
+# --- tasks --------------------------------------------------------------------------------------------
+class Task:
+    """One step of a mode: ``step(g, st)`` sets the setpoints and returns True when done."""
+    name = "task"
+
+    def start(self, g: "Guidance", st: NavState) -> None:
+        pass
+
+    def step(self, g: "Guidance", st: NavState) -> bool:
+        raise NotImplementedError
+
+
+@dataclass
+class Climb(Task):
+    """Vertical climb (or descent) to ``alt_m`` over the current point, hover or wing-borne."""
+    alt_m: float
+    name: str = "climb"
+
+    def step(self, g, st):
+        g.hold_here(st, self.alt_m)
+        return abs(st.h - self.alt_m) < max(g.params["NAV_MC_ALT_RAD"], 0.5) if g.vtol == MC else \
+            abs(st.h - self.alt_m) < g.params["NAV_FW_ALT_RAD"]
+
+
+@dataclass
+class Goto(Task):
+    """To ``(n, e)`` at ``alt_m`` in the current VTOL state: a straight leg from where the task
+    starts (or ``origin``) in fixed-wing flight, the hover target in hover.  Done within the
+    acceptance radius (``acc_m`` or ``NAV_ACC_RAD``; in fixed-wing flight with the turn to
+    ``next_ne`` anticipated) or once past the target."""
+    n: float
+    e: float
+    alt_m: float
+    acc_m: float = 0.0
+    next_ne: tuple[float, float] | None = None
+    origin: tuple[float, float] | None = None
+    speed_m_s: float | None = None
+    name: str = "goto"
+
+    def start(self, g, st):
+        if self.origin is None:
+            self.origin = (st.n, st.e)
+
+    def step(self, g, st):
+        dn, de = self.n - st.n, self.e - st.e
+        d = math.hypot(dn, de)
+        if g.vtol in (FW, TO_FW):
+            on, oe = self.origin
+            chi_q = math.atan2(self.e - oe, self.n - on)
+            if math.hypot(self.n - on, self.e - oe) < 1.0:
+                chi_q = math.atan2(de, dn)
+            g.follow_line(st, on, oe, chi_q, self.alt_m)
+            acc = max(self.acc_m or g.params["NAV_ACC_RAD"], g.turn_anticipation(st, chi_q, self.next_ne, self))
+            along = math.cos(chi_q) * dn + math.sin(chi_q) * de
+            return g.vtol == FW and (d < acc or along < 0.0)
+        g.hover_to(st, self.n, self.e, self.alt_m, self.speed_m_s)
+        acc = self.acc_m or g.params["NAV_ACC_RAD"]
+        return d < acc and (acc > 2.0 or st.ground_speed < 1.0) and abs(st.h - self.alt_m) < 2.0
+
+
+@dataclass
+class Loiter(Task):
+    """Loiter at ``(n, e, alt_m)``: a circle of ``radius_m`` (> 0 clockwise) in fixed-wing flight,
+    the point in hover; for ``time_s`` after arriving, ``turns`` circles, or (both None) for ever."""
+    n: float
+    e: float
+    alt_m: float
+    radius_m: float = 0.0
+    time_s: float | None = None
+    turns: float | None = None
+    name: str = "loiter"
+    t_arrive: float | None = None
+    angle: float = 0.0
+    _phi_prev: float | None = None
+
+    def step(self, g, st):
+        if g.vtol in (FW, TO_FW):
+            r = self.radius_m or g.params["NAV_LOITER_RAD"]
+            rho = max(abs(r), g.turn_radius(st))
+            lam = 1.0 if r >= 0 else -1.0
+            g.follow_orbit(st, self.n, self.e, rho, lam, self.alt_m)
+            d = math.hypot(st.n - self.n, st.e - self.e)
+            phi = math.atan2(st.e - self.e, st.n - self.n)
+            if self.t_arrive is None and abs(d - rho) < 0.25 * rho + g.params["NAV_ACC_RAD"]:
+                self.t_arrive, self._phi_prev = st.t, phi
+            if self._phi_prev is not None:
+                self.angle += abs(wrap(phi - self._phi_prev))
+                self._phi_prev = phi
+        else:
+            g.hover_to(st, self.n, self.e, self.alt_m)
+            if self.t_arrive is None and math.hypot(st.n - self.n, st.e - self.e) < g.params["NAV_ACC_RAD"]:
+                self.t_arrive = st.t
+        if self.t_arrive is None:
+            return False
+        if self.time_s is not None:
+            return st.t - self.t_arrive >= self.time_s
+        if self.turns is not None:
+            if g.vtol != FW:
+                return True
+            return self.angle >= 2.0 * math.pi * self.turns
+        return False
+
+
+@dataclass
+class Transition(Task):
+    """A transition to ``to`` (``FW`` or ``MC``); done when the controller has finished it."""
+    to: str
+    heading: float | None = None
+    name: str = "transition"
+
+    def start(self, g, st):
+        if self.heading is None:
+            self.heading = g.heading_now(st)
+        g.begin_transition(self.to, st)
+
+    def step(self, g, st):
+        if self.to == FW:
+            g.cruise(st, self.heading, g.alt_hold)
+        else:
+            g.decelerate(st)
+        return g.vtol == self.to
+
+
+@dataclass
+class Land(Task):
+    """Vertical landing at ``(n, e)`` (None: here): over the point, down at ``MPC_Z_VEL_MAX_DN``,
+    the last ``MPC_LAND_ALT2`` m at ``MPC_LAND_SPEED``; touchdown when the vehicle is back at its
+    resting height with no vertical speed for 1 s; motors off then, disarmed ``COM_DISARM_LAND``
+    later."""
+    n: float | None = None
+    e: float | None = None
+    name: str = "land"
+    t_still: float | None = None
+    h_sp: float | None = None
+
+    def start(self, g, st):
+        if self.n is None:
+            self.n, self.e = st.n, st.e
+        self.h_sp = st.h
+        g.landed = LANDING
+
+    def step(self, g, st):
+        p = g.params
+        d = math.hypot(self.n - st.n, self.e - st.e)
+        if d > 2.5 and self.h_sp > g.h_rest + p["MPC_LAND_ALT2"]:
+            g.hover_to(st, self.n, self.e, self.h_sp)          # over the point first
+            return False
+        rate = p["MPC_LAND_SPEED"] if self.h_sp < g.h_rest + p["MPC_LAND_ALT2"] else p["MPC_Z_VEL_MAX_DN"]
+        self.h_sp = max(self.h_sp - rate * g.period_s, g.h_rest - 1.0)
+        g.hover_to(st, self.n, self.e, self.h_sp, ramp=False)
+        still = st.h < g.h_rest + 0.25 and abs(st.vd) < 0.3
+        if not still:
+            self.t_still = None
+        elif self.t_still is None:
+            self.t_still = st.t
+        elif st.t - self.t_still >= 1.0:
+            g.landed = ON_GROUND
+            g.t_landed = st.t
+            g.event(st.t, "Landing detected")
+            return True
+        return False
+
+
+# --- the state machine -----------------------------------------------------------------------------------
+@dataclass
+class Event:
+    t_s: float
+    text: str
+    severity: int = 6           # MAV_SEVERITY_INFO
+
+
+@dataclass
+class Guidance:
+    """The state machine (module docstring). Commands (:meth:`arm`, :meth:`takeoff`, ...) return
+    None when accepted or the reason they are refused; the endpoint turns that into its ACK."""
+    air: Airframe
+    params: ParamTable
+    period_s: float = 0.04
+    mode: str = "HOLD"
+    vtol: str = MC
+    landed: str = ON_GROUND
+    armed: bool = False
+    motors_on: bool = False
+    ready: bool = False
+    tasks: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+    h_rest: float = 0.0
+    alt_hold: float = 0.0
+    mission: object = None          # the MissionRunner while mode == "MISSION"
+    t: float = 0.0
+    fw_speed: float | None = None   # DO_CHANGE_SPEED (airspeed)
+    mc_speed: float | None = None   # DO_CHANGE_SPEED (ground speed, hover)
+    t_armed: float | None = None
+    t_landed: float | None = None
+    _hdg_cmd: float | None = None
+    _alt_cmd: float = 0.0
+    home_ne: tuple[float, float] = (0.0, 0.0)
+    on_disarm: object = None
+    _x: object = None               # the state vector, for a controller reset at take-off
+
+    # --- helpers the tasks use -------------------------------------------------------------------
+    def event(self, t: float, text: str, severity: int = 6) -> None:
+        self.events.append(Event(t, text, severity))
+
+    def heading_now(self, st: NavState) -> float:
+        return self._hdg_cmd if self._hdg_cmd is not None else st.yaw
+
+    def _set(self, st: NavState, speed: float, alt: float, heading: float, ramp: bool = True) -> None:
+        a = self.air
+        a.speed.set(speed)
+        if ramp:            # altitude setpoint ramped at the climb / sink rates
+            fw = self.vtol == FW
+            up = self.params["FW_T_CLMB_MAX"] if fw else self.params["MPC_Z_VEL_MAX_UP"]
+            dn = self.params["FW_T_SINK_MAX"] if fw else self.params["MPC_Z_VEL_MAX_DN"]
+            if self.landed == TAKING_OFF:
+                up = self.params["MPC_TKO_SPEED"]
+            step = self._alt_cmd
+            step = min(alt, step + up * self.period_s) if alt > step else max(alt, step - dn * self.period_s)
+            self._alt_cmd = step
+        else:
+            self._alt_cmd = alt
+        a.alt.set(self._alt_cmd)
+        h0 = self._hdg_cmd if self._hdg_cmd is not None else st.yaw
+        lim = a.heading_rate_max(self.vtol == FW, max(st.airspeed, 1.0))
+        dpsi = wrap(heading - h0)
+        if lim is not None:
+            dpsi = max(-lim * self.period_s, min(lim * self.period_s, dpsi))
+        self._hdg_cmd = wrap(h0 + dpsi)
+        a.heading.set(self._hdg_cmd)
+
+    def hold_here(self, st: NavState, alt: float) -> None:
+        if self.vtol in (FW, TO_FW):
+            self.cruise(st, self.heading_now(st), alt)
+        else:
+            tgt = self.air.ctrl.hover_target or (st.n, st.e)
+            self.hover_to(st, tgt[0], tgt[1], alt)
+
+    def hover_to(self, st: NavState, n: float, e: float, alt: float, speed: float | None = None,
+                 ramp: bool = True) -> None:
+        """Hover flight to ``(n, e)`` at ``alt``: the controller's hover target; a vehicle whose
+        hover trim cannot fly forwards (``TRAVEL_BY_HEADING``: the tilt-wing, which flies forwards
+        on its corridor) turns to the point and flies there at a corridor speed that stops it,
+        ``sqrt(2 a (d - 1))``, the hover target doing the last metres."""
+        v = min(speed or self.mc_speed or self.air.mc_speed_max(), self.air.mc_speed_max())
+        self.air.set_hover_target((n, e), v)
+        heading, forward = self.heading_now(st), 0.0
+        d = math.hypot(n - st.n, e - st.e)
+        if self.air.TRAVEL_BY_HEADING and d > 3.0:
+            heading = math.atan2(e - st.e, n - st.n)
+            if abs(wrap(heading - st.yaw)) < math.radians(15.0):
+                forward = min(v, math.sqrt(2.0 * self.air.MC_DECEL_M_S2 * (d - 2.0)))
+        self._set(st, forward, alt, heading, ramp)
+
+    def cruise_speed(self) -> float:
+        lo, hi = self.air.fw_speed_range()
+        v = self.fw_speed or self.params["FW_AIRSPD_TRIM"]
+        return min(max(v, lo, self.params["FW_AIRSPD_MIN"]), hi, self.params["FW_AIRSPD_MAX"])
+
+    def cruise(self, st: NavState, course: float, alt: float) -> None:
+        """Fly ``course`` (rad, over the ground) at the cruise airspeed and ``alt``."""
+        self.air.set_hover_target(None, 0.0)
+        va = self.cruise_speed()
+        w_perp = -st.wind_n * math.sin(course) + st.wind_e * math.cos(course)
+        psi = course - math.asin(max(-0.9, min(0.9, w_perp / va)))
+        self._set(st, va, alt, psi)
+
+    def turn_radius(self, st: NavState) -> float:
+        """The radius the paths are planned with at the cruise airspeed (m): the vehicle's planned
+        turn rate leaves the path follower a margin for its corrections."""
+        v = self.cruise_speed()
+        return v / self.air.turn_rate_plan(v)
+
+    def turn_anticipation(self, st: NavState, chi_q: float, next_ne, task) -> float:
+        """How far before a waypoint the turn onto the next leg begins: ``R tan(turn / 2)`` with the
+        radius the vehicle turns at (its heading rate limit, not the planning margin), plus the
+        distance flown while its heading lags the command (``HEADING_LAG_S``)."""
+        if next_ne is None:
+            return 0.0
+        chi_next = math.atan2(next_ne[1] - task.e, next_ne[0] - task.n)
+        turn = abs(wrap(chi_next - chi_q))
+        v = self.cruise_speed()
+        r = v / self.air.turn_rate_max(v)
+        return min(r * math.tan(0.5 * min(turn, 0.9 * math.pi)), 2.0 * r) + v * self.air.HEADING_LAG_S * turn / math.pi
+
+    def follow_line(self, st: NavState, on: float, oe: float, chi_q: float, alt: float) -> None:
+        e_py = -math.sin(chi_q) * (st.n - on) + math.cos(chi_q) * (st.e - oe)
+        k = 1.0 / max(self.turn_radius(st), 20.0)
+        chi_c = chi_q - math.radians(60.0) * (2.0 / math.pi) * math.atan(k * e_py)
+        self.cruise(st, chi_c, alt)
+
+    def follow_orbit(self, st: NavState, cn: float, ce: float, rho: float, lam: float, alt: float) -> None:
+        d = math.hypot(st.n - cn, st.e - ce)
+        phi = math.atan2(st.e - ce, st.n - cn)
+        chi_c = phi + lam * (0.5 * math.pi + math.atan(2.0 * (d - rho) / rho))
+        self.cruise(st, chi_c, alt)
+
+    def begin_transition(self, to: str, st: NavState) -> None:
+        self.vtol = TO_FW if to == FW else TO_MC
+        self.event(st.t, "Transition to fixed-wing" if to == FW else "Transition to multicopter")
+
+    def decelerate(self, st: NavState) -> None:
+        """Back transition: speed 0 along the current heading at the current altitude."""
+        self.air.set_hover_target(None, 0.0)
+        self._set(st, 0.0, self.alt_hold, self.heading_now(st))
+
+    # --- the phase and transitions, every step ---------------------------------------------------
+    def _update_vtol(self, st: NavState) -> None:
+        if self.vtol == TO_FW and self.air.wingborne(st):
+            self.vtol = FW
+            self.event(st.t, "Transition finished")
+        elif self.vtol == TO_MC and self.air.hovering(st):
+            self.vtol = MC
+            self.air.set_hover_target((st.n, st.e), self.air.mc_speed_max())
+            self.event(st.t, "Transition finished")
+
+    def step(self, st: NavState) -> None:
+        self.t = st.t
+        if not self.armed:
+            self.motors_on = False
+            return
+        if self.mode == "MISSION" and self.mission is not None and not self.tasks and not self.mission.finished:
+            self.mission.next_tasks(self, st)
+        if self.landed == ON_GROUND and not self.tasks:
+            self.motors_on = False
+            if self.t_landed is not None:
+                delay = self.params["COM_DISARM_LAND"]
+                if delay >= 0 and st.t - self.t_landed >= delay:
+                    self.disarm(st.t, "landed")
+            else:
+                pre = self.params["COM_DISARM_PRFLT"]
+                if pre > 0 and self.t_armed is not None and st.t - self.t_armed > pre:
+                    self.disarm(st.t, "no take-off within COM_DISARM_PRFLT")
+            return
+        self.motors_on = True
+        if self.landed == TAKING_OFF and st.h > self.h_rest + 1.0:
+            self.landed = IN_AIR
+        self._update_vtol(st)
+        if not self.tasks:
+            self.hold_here(st, self.alt_hold)
+            return
+        task = self.tasks[0]
+        if not getattr(task, "_started", False):
+            task._started = True
+            task.start(self, st)
+        if task.step(self, st):
+            self.tasks.pop(0)
+            if isinstance(task, (Climb, Goto, Loiter)):
+                self.alt_hold = task.alt_m
+            if self.mission is not None and self.mode == "MISSION":
+                self.mission.task_done(self, st, task)
+            if not self.tasks and self.mode == "TAKEOFF":
+                self.set_mode_hold(st)
+            if self.landed == ON_GROUND:
+                self.motors_on = False
+
+    # --- commands (from the endpoint, in the simulation thread) -------------------------------------
+    def arm(self, st: NavState) -> str | None:
+        if self.armed:
+            return None
+        if not self.ready:
+            return "Arming denied: system not ready (estimates not valid yet)"
+        if self.landed != ON_GROUND:
+            return "Arming denied: not landed"
+        self.armed = True
+        self.t_armed, self.t_landed = st.t, None
+        self.h_rest = st.h
+        self.tasks.clear()
+        self.mode = "HOLD" if self.mode not in ("MISSION",) else self.mode
+        self.event(st.t, "Armed by external command")
+        return None
+
+    def disarm(self, t: float, why: str = "", force: bool = False) -> str | None:
+        if not self.armed:
+            return None
+        if self.landed != ON_GROUND and not force:
+            return "Disarming denied: not landed"
+        self.armed = False
+        self.motors_on = False
+        self.t_armed = self.t_landed = None
+        self.tasks.clear()
+        self.mode = "HOLD"
+        self.event(t, "Disarmed" + (f" ({why})" if why else ""))
+        if self.on_disarm is not None:
+            self.on_disarm()
+        return None
+
+    def takeoff(self, st: NavState, alt_m: float | None = None) -> str | None:
+        if not self.armed:
+            return "Takeoff denied: disarmed"
+        if self.landed != ON_GROUND:
+            return "Takeoff denied: already flying"
+        alt = self.params["MIS_TAKEOFF_ALT"] if alt_m is None or not math.isfinite(alt_m) else alt_m
+        self._start_flight(st)
+        self.mode = "TAKEOFF"
+        self.tasks = [Climb(self.h_rest + alt)]
+        self.alt_hold = self.h_rest + alt
+        self.event(st.t, f"Takeoff to {alt:.1f} m above home")
+        return None
+
+    def _start_flight(self, st: NavState) -> None:
+        self.air.ctrl.reset(round(st.t * 1e6), self._x)
+        self._alt_cmd = st.h
+        self._hdg_cmd = st.yaw
+        self.air.set_hover_target((st.n, st.e), self.air.mc_speed_max())
+        self.landed = TAKING_OFF
+        self.vtol = MC
+
+    def set_mode_hold(self, st: NavState, quiet: bool = False) -> str | None:
+        self.mode = "HOLD"
+        self.mission_pause()
+        if self.landed == ON_GROUND:
+            self.tasks.clear()
+            return None
+        self.tasks = [HoldHere()]
+        if self.vtol == TO_MC:
+            self.tasks.insert(0, Transition(MC))
+        elif self.vtol == TO_FW:
+            self.tasks.insert(0, Transition(FW))
+        return None
+
+    def mission_pause(self) -> None:
+        """Leaving the mission: its current item is flown again from its start when it resumes."""
+        if self.mission is not None:
+            self.mission._active = None
+
+    def start_mission(self, st: NavState) -> str | None:
+        if self.mission is None or not self.mission.items:
+            return "Mission denied: no mission uploaded"
+        if self.mission.finished:
+            self.mission.set_current(0)
+        self.mode = "MISSION"
+        self.tasks.clear()
+        self.mission._active = None
+        return None
+
+    def transition(self, st: NavState, to: str) -> str | None:
+        if self.landed in (ON_GROUND, TAKING_OFF) or not self.armed:
+            return "Transition denied: vehicle landed" if self.landed == ON_GROUND else \
+                "Transition denied: taking off"
+        if (to == FW and self.vtol in (FW, TO_FW)) or (to == MC and self.vtol in (MC, TO_MC)):
+            return None
+        if self.landed == LANDING:
+            return "Transition denied: landing"
+        self.mission_pause()
+        self.mode = "HOLD"
+        self.tasks = [Transition(to), HoldHere()]
+        return None
+
+    def rtl(self, st: NavState) -> str | None:
+        if not self.armed or self.landed == ON_GROUND:
+            return "RTL denied: not flying"
+        self.mission_pause()
+        self.mode = "RTL"
+        p = self.params
+        alt = max(st.h, self.h_rest + p["RTL_RETURN_ALT"])
+        hn, he = self.home_ne
+        tasks: list = []
+        if self.vtol == TO_FW:
+            tasks.append(Transition(FW))
+        if self.vtol == TO_MC:
+            tasks.append(Transition(MC))
+        tasks.append(Climb(alt))
+        fw = self.vtol in (FW, TO_FW)
+        if fw:
+            tasks.append(_BackTransitionAt(hn, he, alt))
+        tasks.append(Goto(hn, he, alt, acc_m=2.0))
+        tasks.append(Land(hn, he))
+        self.tasks = tasks
+        self.event(st.t, "RTL: climbing to %.0f m, then home" % (alt - self.h_rest))
+        return None
+
+    def land(self, st: NavState) -> str | None:
+        if not self.armed or self.landed == ON_GROUND:
+            return "Land denied: not flying"
+        self.mission_pause()
+        self.mode = "LAND"
+        tasks: list = []
+        if self.vtol in (FW, TO_FW):
+            tasks.append(Transition(MC))
+        tasks.append(Land())
+        self.tasks = tasks
+        return None
+
+    def reposition(self, st: NavState, n: float, e: float, alt: float | None, speed: float | None) -> str | None:
+        if not self.armed or self.landed == ON_GROUND:
+            return "Reposition denied: not flying"
+        self.mission_pause()
+        self.mode = "HOLD"
+        a = self.alt_hold if alt is None else alt
+        if self.vtol in (FW, TO_FW):
+            self.tasks = [Goto(n, e, a), Loiter(n, e, a)]
+        else:
+            self.tasks = [Goto(n, e, a, speed_m_s=speed, acc_m=1.0), Loiter(n, e, a)]
+        return None
+
+    def change_speed(self, kind: int, speed: float) -> str | None:
+        if not math.isfinite(speed) or speed == -1.0:
+            return None if speed == -1.0 else "Speed change denied: not a number"
+        if kind in (0, 1) and self.vtol in (FW, TO_FW) or kind == 0:
+            lo, hi = self.air.fw_speed_range()
+            if not lo <= speed <= hi:
+                return f"Speed change denied: {speed:g} m/s outside the vehicle's {lo:g}..{hi:g} m/s"
+            self.fw_speed = speed
+        else:
+            self.mc_speed = min(max(speed, 0.5), self.air.mc_speed_max())
+        return None
+
+
+@dataclass
+class HoldHere(Task):
+    """Hold where the vehicle is when the task begins: hover over the point, or (wing-borne) loiter
+    on a circle ahead of it, as PX4 does after a front transition; never done."""
+    name: str = "hold"
+    inner: Loiter | None = None
+
+    def step(self, g, st):
+        if self.inner is None:
+            if g.vtol in (FW, TO_FW):
+                r = g.params["NAV_LOITER_RAD"]
+                rho = max(r, g.turn_radius(st))
+                psi = g.heading_now(st)
+                self.inner = Loiter(st.n + rho * math.cos(psi), st.e + rho * math.sin(psi), g.alt_hold, r)
+            else:
+                self.inner = Loiter(st.n, st.e, st.h)
+        return self.inner.step(g, st)
+
+
+@dataclass
+class _BackTransitionAt(Task):
+    """Fly to ``(n, e)`` wing-borne and back-transition so as to stop over it: home on the point
+    (course = its bearing) and start the back transition ``d_stop = V^2 / (2 VT_B_DEC_MSS)`` before
+    it once the course points at it (within 30 deg); closer than that and not pointing at it, fly
+    straight on until ``d_stop + 2 R`` away (``R`` the planned turn radius), then home again.
+    Done when it hovers."""
+    n: float
+    e: float
+    alt_m: float
+    name: str = "approach"
+    outbound: bool = False
+    out_course: float = 0.0
+    trans: Transition | None = None
+
+    def step(self, g, st):
+        if self.trans is not None:
+            return self.trans.step(g, st)
+        dn, de = self.n - st.n, self.e - st.e
+        d = math.hypot(dn, de)
+        brg = math.atan2(de, dn)
+        v = max(st.ground_speed, 1.0)
+        d_stop = v * v / (2.0 * g.params["VT_B_DEC_MSS"])
+        course = math.atan2(st.ve, st.vn)
+        aligned = abs(wrap(course - brg)) < math.radians(30.0)
+        if self.outbound:
+            if d > d_stop + 2.0 * g.turn_radius(st):
+                self.outbound = False
+            g.cruise(st, self.out_course, self.alt_m)
+            return False
+        if d <= d_stop:
+            if aligned:
+                self.trans = Transition(MC)
+                self.trans.start(g, st)
+                return False
+            # a fixed course (the one now): commanding the course it flies would feed the
+            # controller's lagging heading reference back into a turn that never ends
+            self.outbound, self.out_course = True, course
+            g.cruise(st, course, self.alt_m)
+            return False
+        g.cruise(st, brg, self.alt_m)
+        return False

@@ -1,0 +1,344 @@
+"""The built-in autopilot: its guidance flown offline (take-off, transitions, return, landing), and
+its MAVLink endpoint against pymavlink as a stand-in ground station, judged by what MAVSDK and PX4
+do (MAVSDK's own source: its discovery, command, mission and parameter rules; PX4's custom mode
+numbers and byte-wise parameter encoding).
+
+The protocol tests step the vehicle in a thread (no pacing) and talk to the endpoint over
+loopback from an ephemeral port; every wait is bounded.
+"""
+from __future__ import annotations
+
+import math
+import os
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from sitl.autopilot.endpoint import Endpoint, EndpointConfig, Geo  # noqa: E402
+from sitl.autopilot.params import INT32, ParamTable, vehicle_overrides  # noqa: E402
+from sitl.autopilot.source import BuiltinAutopilot, heading_of  # noqa: E402
+from vehicle_models import load_vehicle  # noqa: E402
+from vehicle_models.frames import euler_to_quat  # noqa: E402
+
+HOLD_MODE = (4 << 16) | (3 << 24)       # PX4 AUTO.LOITER as MAVSDK decodes it (px4_custom_mode.hpp)
+
+
+def _ground_state(v):
+    pitch = math.radians(90.0) if v.name == "tailsitter" else 0.0
+    return v.initial_state((0.0, 0.0, 0.0), euler_to_quat(0.0, pitch, 0.0), on_ground=True)
+
+
+# --- guidance, offline ------------------------------------------------------------------------------------
+def _fly_offline(kind: str, takeoff_alt: float, t_fw: float, t_rtl: float, t_end: float = 260.0):
+    v = load_vehicle(kind)
+    x = _ground_state(v)
+    params = ParamTable(vehicle_overrides(v, 0))
+    params.set("MIS_TAKEOFF_ALT", takeoff_alt)
+    ap = BuiltinAutopilot(v, 1000, params, speed_factor=None)
+    u = ap.reset(0, x)
+    g = ap.guidance
+    k, n = 0, ap.period_steps
+    trace, done = [], set()
+    while k * 1e-3 < t_end:
+        v.step(x, u, 1e-3, n, k * 1e-3)
+        k += n
+        t = k * 1e-3
+        st = ap.nav
+        for at, what in ((3.0, "arm"), (3.5, "takeoff"), (t_fw, "fw"), (t_rtl, "rtl")):
+            if t >= at and what not in done:
+                done.add(what)
+                r = {"arm": g.arm, "takeoff": g.takeoff, "fw": lambda s: g.transition(s, "FW"), "rtl": g.rtl}[what](st)
+                assert r is None, (what, r)
+        u = ap.update(k * 1000, x)
+        assert np.isfinite(x).all()
+        trace.append((t, float(x[0]), float(x[1]), float(-x[2]), g.vtol, g.armed, g.landed))
+        if "rtl" in done and not g.armed:
+            break
+    return ap, trace
+
+
+@pytest.mark.parametrize("kind", ["tailsitter", "tiltwing"])
+def test_take_off_transition_return_and_land_offline(kind):
+    ap, tr = _fly_offline(kind, 20.0, 30.0, 55.0)
+    g = ap.guidance
+    assert not g.armed and g.landed == "ON_GROUND", g.events[-3:]
+    t_end, n_end, e_end = tr[-1][0], tr[-1][1], tr[-1][2]
+    assert math.hypot(n_end, e_end) < 1.5                       # back over home
+    assert t_end - 55.0 < 120.0                                 # PX4's test: disarmed within 120 s of RTL
+    fw = next(t for t, *_, vtol, a, l in tr if vtol == "FW")
+    assert fw - 30.0 <= 5.0                                     # fixed-wing within 5 s
+    # the take-off hold: at 20 m +- 1 over its point before the transition
+    hold = [r for r in tr if 25.0 <= r[0] <= 29.9]
+    assert all(abs(r[3] - (20.0 + g.h_rest)) < 1.0 and math.hypot(r[1], r[2]) < 1.0 for r in hold)
+    # transitions: at most 5 m below the height they started at (PX4's criterion)
+    for state in ("TRANSITION_TO_FW", "TRANSITION_TO_MC"):
+        rows = [r for r in tr if r[4] == state]
+        assert rows, state
+        t0, t1 = rows[0][0], rows[-1][0] + 5.0
+        h0 = rows[0][3]
+        assert min(r[3] for r in tr if t0 <= r[0] <= t1) > h0 - 5.0, state
+
+
+def test_heading_is_the_yaw_level_and_the_belly_direction_in_a_tailsitter_hover():
+    # (at a hover pitch a roll about the vertical body x axis is a turn of the belly: not tested)
+    for roll, pitch, yaw in ((0, 0, 30), (35, 5, -60), (0, 90, 30), (0, 88, 150), (0, 70, -100), (20, 30, 179)):
+        q = euler_to_quat(*(math.radians(a) for a in (roll, pitch, yaw)))
+        assert math.degrees(heading_of(q)) == pytest.approx(yaw, abs=0.6), (roll, pitch, yaw)
+
+
+def test_geodesy_round_trip_and_scale():
+    g = Geo(47.397742, 8.545594, 488.0)
+    lat, lon, alt = g.to_geo(1000.0, -500.0, -20.0)
+    n, e = g.to_ned(lat, lon)
+    assert (n, e, alt) == pytest.approx((1000.0, -500.0, 508.0), abs=1e-6)
+    assert (lat - 47.397742) * 111_200 == pytest.approx(1000.0, rel=3e-3)   # ~111.2 km per degree here
+
+
+def test_parameters_refuse_unknown_out_of_range_and_non_finite():
+    p = ParamTable()
+    assert p.set("NO_SUCH", 1.0).startswith("no parameter")
+    assert "outside" in p.set("NAV_ACC_RAD", 1e6)
+    assert "finite" in p.set("MIS_TAKEOFF_ALT", math.nan)
+    assert p.set("SYS_FAILURE_EN", 0.6) is None and p["SYS_FAILURE_EN"] == 1.0     # an INT32 is rounded
+    assert p.names == sorted(p.names) and len(set(p.names)) == len(p)
+
+
+# --- the endpoint against a pymavlink ground station ------------------------------------------------------
+class Gcs:
+    """A pymavlink ground station on an ephemeral loopback port, with the autopilot stepping in a
+    thread; ``expect`` waits (bounded) for a message."""
+
+    def __init__(self, kind: str = "tailsitter", ready_after_s: float = 0.5):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.v = load_vehicle(kind)
+        self.x = _ground_state(self.v)
+        self.params = ParamTable(vehicle_overrides(self.v, 0))
+        self.ep = Endpoint(EndpointConfig(api_port=self.sock.getsockname()[1], gcs_port=None), self.params)
+        self.ap = BuiltinAutopilot(self.v, 1000, self.params, endpoint=self.ep, speed_factor=None,
+                                   ready_after_s=ready_after_s)
+        self.mav = mavlink.MAVLink(None, 245, 190)
+        self.mav.robust_parsing = True
+        self.u = self.ap.reset(0, self.x)
+        self.addr = ("127.0.0.1", self.ep.link.port)
+        self._stop = threading.Event()
+        self.t_sim = 0.0
+        self.thread = threading.Thread(target=self._sim, daemon=True)
+        self.thread.start()
+        self.inbox: list = []
+
+    def _sim(self):
+        k = 0
+        while not self._stop.is_set():
+            self.v.step(self.x, self.u, 1e-3, 4, k * 1e-3)
+            k += 4
+            self.t_sim = k * 1e-3
+            self.u = self.ap.update(k * 1000, self.x)
+            time.sleep(0.0002)          # ~10x real time: the endpoint's acks stay within MAVSDK's 0.5 s
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.addr)
+
+    def raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.addr)
+
+    def expect(self, mtype: str, cond=lambda m: True, timeout_s: float = 5.0):
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            for i, m in enumerate(self.inbox):
+                if m.get_type() == mtype and cond(m):
+                    del self.inbox[i]
+                    return m
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            self.inbox.extend(m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+        raise AssertionError(f"no {mtype} within {timeout_s} s")
+
+    def command(self, cmd: int, *p, timeout_s: float = 5.0):
+        p = tuple(p) + (0.0,) * (7 - len(p))
+        self.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+        return self.expect("COMMAND_ACK", lambda m: m.command == cmd, timeout_s)
+
+    def wait_sim(self, t_s: float, timeout_s: float = 30.0) -> None:
+        t_end = time.monotonic() + timeout_s
+        while self.t_sim < t_s:
+            assert time.monotonic() < t_end, "the simulation is not advancing"
+            time.sleep(0.01)
+
+    def close(self):
+        self._stop.set()
+        self.thread.join(timeout=5.0)
+        self.ap.close()
+        self.sock.close()
+
+
+@pytest.fixture
+def gcs():
+    g = Gcs()
+    yield g
+    g.close()
+
+
+def test_heartbeat_is_px4s_from_component_1_with_a_vtol_type_and_px4_modes(gcs):
+    hb = gcs.expect("HEARTBEAT")
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)      # MAVSDK: an autopilot is component 1
+    assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert hb.type in (19, 20, 21, 22, 23, 24, 25)                     # MAV_TYPE_VTOL_*
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == HOLD_MODE
+
+
+def test_health_bits_and_vtol_state_as_mavsdk_reads_them(gcs):
+    ss = gcs.expect("SYS_STATUS", lambda m: m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+    need = 1 | 2 | 4 | 32                           # gyro, accel, mag, GPS: MAVSDK's health_all_ok
+    assert ss.onboard_control_sensors_present & need == need
+    assert ss.onboard_control_sensors_health & need == need
+    ext = gcs.expect("EXTENDED_SYS_STATE")
+    assert (ext.vtol_state, ext.landed_state) == (3, 1)              # MC, on the ground
+    att = gcs.expect("ATTITUDE_QUATERNION")
+    assert att.time_boot_ms <= gcs.t_sim * 1000 + 1 and att.time_boot_ms > 0      # the simulated clock
+    home = gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+    assert home.result == mavlink.MAV_RESULT_ACCEPTED
+    hp = gcs.expect("HOME_POSITION")
+    assert (hp.latitude, hp.longitude) == (473977420, 85455940)
+    av = gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert av.result == 0
+    assert gcs.expect("AUTOPILOT_VERSION").capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+
+
+def test_arming_is_refused_until_ready_then_accepted_and_a_transition_on_the_ground_is_denied():
+    g = Gcs(ready_after_s=3.0)
+    try:
+        ack = g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        assert "Arming denied" in g.expect("STATUSTEXT", lambda m: "Arming" in m.text).text
+        ss = g.expect("SYS_STATUS")
+        assert not ss.onboard_control_sensors_health & (mavlink.MAV_SYS_STATUS_PREARM_CHECK | 32)
+        g.wait_sim(3.2)
+        assert g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == mavlink.MAV_RESULT_ACCEPTED
+        assert g.expect("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        ack = g.command(mavlink.MAV_CMD_DO_VTOL_TRANSITION, 4.0)
+        assert ack.result == mavlink.MAV_RESULT_DENIED
+        assert "landed" in g.expect("STATUSTEXT", lambda m: "Transition" in m.text).text
+        assert g.command(31999).result == mavlink.MAV_RESULT_UNSUPPORTED
+    finally:
+        g.close()
+
+
+def _item(seq, command=16, frame=3, lat=473977420, lon=85455940, z=30.0, p1=0.0):
+    return mavlink.MAVLink_mission_item_int_message(1, 1, seq, frame, command, 0, 1, p1, 0.0, 0.0, 0.0, lat, lon, z, 0)
+
+
+def _download(g) -> list:
+    g.send(mavlink.MAVLink_mission_request_list_message(1, 1, 0))
+    n = g.expect("MISSION_COUNT").count
+    out = []
+    for s in range(n):
+        g.send(mavlink.MAVLink_mission_request_int_message(1, 1, s, 0))
+        out.append(g.expect("MISSION_ITEM_INT", lambda m, s=s: m.seq == s))
+    g.send(mavlink.MAVLink_mission_ack_message(1, 1, 0, 0))
+    return out
+
+
+def test_mission_upload_with_out_of_order_and_repeated_items_round_trips(gcs):
+    sent = [_item(0, 84, z=20.0), _item(1, lat=473987420), _item(2, 3000, frame=2, lat=0, lon=0, z=0.0, p1=3.0)]
+    gcs.send(mavlink.MAVLink_mission_count_message(1, 1, 3, 0))
+    assert gcs.expect("MISSION_REQUEST_INT").seq == 0
+    gcs.send(sent[0])
+    assert gcs.expect("MISSION_REQUEST_INT").seq == 1
+    gcs.send(sent[2])                                    # out of order: asked again for 1
+    assert gcs.expect("MISSION_REQUEST_INT").seq == 1
+    gcs.send(sent[0])                                    # a repeat: asked again for 1
+    assert gcs.expect("MISSION_REQUEST_INT").seq == 1
+    gcs.send(sent[1])
+    assert gcs.expect("MISSION_REQUEST_INT").seq == 2
+    gcs.send(sent[2])
+    assert gcs.expect("MISSION_ACK").type == mavlink.MAV_MISSION_ACCEPTED
+    got = _download(gcs)
+    assert [(m.seq, m.command, m.frame, m.x, m.y, m.z, m.param1) for m in got] == \
+        [(m.seq, m.command, m.frame, m.x, m.y, m.z, m.param1) for m in sent]
+    gcs.send(mavlink.MAVLink_mission_set_current_message(1, 1, 1))
+    assert gcs.expect("MISSION_CURRENT", lambda m: m.seq == 1)
+    gcs.send(mavlink.MAVLink_mission_clear_all_message(1, 1, 0))
+    assert gcs.expect("MISSION_ACK").type == mavlink.MAV_MISSION_ACCEPTED
+    assert _download(gcs) == []
+
+
+def test_an_item_it_cannot_fly_rejects_the_upload_named_and_keeps_the_old_mission(gcs):
+    gcs.send(mavlink.MAVLink_mission_count_message(1, 1, 1, 0))
+    gcs.expect("MISSION_REQUEST_INT")
+    gcs.send(_item(0))
+    assert gcs.expect("MISSION_ACK").type == 0
+    gcs.send(mavlink.MAVLink_mission_count_message(1, 1, 2, 0))
+    gcs.expect("MISSION_REQUEST_INT")
+    gcs.send(_item(0))
+    gcs.expect("MISSION_REQUEST_INT")
+    gcs.send(_item(1, command=80))                      # MAV_CMD_NAV_ROI: not a built-in item
+    assert gcs.expect("MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
+    txt = gcs.expect("STATUSTEXT", lambda m: "mission item" in m.text).text
+    assert "mission item 1" in txt and "80" in txt
+    assert len(_download(gcs)) == 1
+
+
+def test_an_upload_that_stops_midway_times_out_and_keeps_the_old_mission(gcs):
+    gcs.send(mavlink.MAVLink_mission_count_message(1, 1, 3, 0))
+    gcs.expect("MISSION_REQUEST_INT")
+    gcs.send(_item(0))
+    assert gcs.expect("MISSION_REQUEST_INT").seq == 1
+    ack = gcs.expect("MISSION_ACK", timeout_s=10.0)         # nothing more sent: re-requests, then given up
+    assert ack.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert "timed out at item 1" in gcs.expect("STATUSTEXT", lambda m: "timed out" in m.text).text
+    assert _download(gcs) == []
+
+
+def test_parameter_list_is_complete_and_ints_are_bytewise_as_px4(gcs):
+    gcs.send(mavlink.MAVLink_param_request_list_message(1, 1))
+    seen = {}
+    while len(seen) < len(gcs.params):
+        m = gcs.expect("PARAM_VALUE")
+        seen[m.param_index] = m
+        assert m.param_count == len(gcs.params)
+    assert sorted(seen) == list(range(len(gcs.params)))
+    fe = next(m for m in seen.values() if m.param_id == "SYS_FAILURE_EN")
+    assert fe.param_type == INT32
+    assert struct.unpack("<i", struct.pack("<f", fe.param_value))[0] == 1
+    gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 15.5, 9))
+    assert gcs.expect("PARAM_VALUE", lambda m: m.param_id == "MIS_TAKEOFF_ALT").param_value == 15.5
+    assert gcs.params["MIS_TAKEOFF_ALT"] == 15.5
+    gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"NAV_ACC_RAD", 1e6, 9))
+    echo = gcs.expect("PARAM_VALUE", lambda m: m.param_id == "NAV_ACC_RAD")
+    assert echo.param_value == gcs.params["NAV_ACC_RAD"] != 1e6      # refused: the stored value echoed
+    gcs.send(mavlink.MAVLink_param_request_read_message(1, 1, b"NO_SUCH_PARAM", -1))
+    assert gcs.expect("PARAM_ERROR").error == mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST
+
+
+def test_garbage_and_a_truncated_packet_are_counted_and_ignored(gcs):
+    gcs.raw(b"\xfd\x09\x00\x00\x00garbage")
+    gcs.raw(os.urandom(300))
+    good = mavlink.MAVLink_param_request_read_message(1, 1, b"RTL_RETURN_ALT", -1).pack(gcs.mav)
+    gcs.raw(good[:-3])
+    gcs.send(mavlink.MAVLink_param_request_read_message(1, 1, b"RTL_RETURN_ALT", -1))
+    assert gcs.expect("PARAM_VALUE", lambda m: m.param_id == "RTL_RETURN_ALT")
+    assert gcs.expect("HEARTBEAT")
+    assert gcs.ep.link.bad >= 1
+
+
+def test_failure_injection_follows_sys_failure_en(gcs):
+    gcs.params.set("SYS_FAILURE_EN", 0)
+    ack = gcs.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_AIRSPEED, mavlink.FAILURE_TYPE_WRONG)
+    assert ack.result == mavlink.MAV_RESULT_DENIED                 # PX4's mavlink_receiver with SYS_FAILURE_EN 0
+    gcs.params.set("SYS_FAILURE_EN", 1)
+    ack = gcs.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_AIRSPEED, mavlink.FAILURE_TYPE_WRONG)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert math.isnan(gcs.expect("VFR_HUD").airspeed)

@@ -1,0 +1,71 @@
+"""``vtol-sitl fly --autopilot builtin``, end to end: the project's MAVSDK-Python scripts and its
+QGroundControl plan, unchanged from the PX4 flights, against the built-in autopilot at full speed
+(each flight a few seconds of wall time), judged by the scripts' own criteria (PX4's test bounds)
+and by the run's outputs."""
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _free_instance() -> int:
+    """An instance N whose MAVSDK port 14540+N is free (N in 3..9)."""
+    for n in range(3, 10):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind(("0.0.0.0", 14540 + n))
+            return n
+        except OSError:
+            continue
+        finally:
+            s.close()
+    pytest.skip("no free MAVSDK port 14543..14549")
+
+
+def _fly(tmp_path, vehicle: str, *args: str) -> tuple[int, dict, str]:
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "fly", "--vehicle", vehicle, "--autopilot", "builtin",
+                        "--max-speed", "--instance", str(_free_instance()), "--out", str(out), *args],
+                       cwd=ROOT, capture_output=True, text=True, timeout=400)
+    summary = json.loads((out / "summary.json").read_text())
+    return p.returncode, summary, p.stdout + p.stderr
+
+
+@pytest.mark.parametrize("vehicle", ["tailsitter", "tiltwing"])
+def test_waypoint_mission_script_flies_to_its_end(tmp_path, vehicle):
+    code, s, text = _fly(tmp_path, vehicle, "--script", "missions/vtol_waypoints_rtl.py")
+    assert code == 0, text[-3000:]
+    m = s["mission"]
+    assert m["ok"] and m["exit_code"] == 0
+    names = [c["name"] for c in m["criteria"]]
+    assert all(c["ok"] for c in m["criteria"]), [c for c in m["criteria"] if not c["ok"]]
+    for needed in ("fixed-wing within 5 s", "mission finished", "landed within 5 m of home",
+                   "disarmed within 120 s of RTL"):
+        assert needed in names
+    assert sum(n.startswith("cross-track error") for n in names) == 3
+    assert s["flight"]["autopilot"] == "builtin" and s["flight"]["mavlink"]["received"] > 0
+    assert s["flight"]["mavlink"]["handler_errors"] == []
+    assert not s["source"]["armed"] and s["source"]["landed_state"] == "ON_GROUND"
+
+
+def test_the_shipped_plan_flies_to_its_end(tmp_path):
+    code, s, text = _fly(tmp_path, "tiltwing", "--mission", "missions/vtol_mission.plan")
+    assert code == 0, text[-3000:]
+    crit = {c["name"]: c for c in s["mission"]["criteria"]}
+    assert crit["landed within 5 m of the landing item"]["ok"]
+    assert crit["mission finished"]["ok"]
+
+
+def test_an_unknown_builtin_parameter_is_a_user_error(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "fly", "--autopilot", "builtin", "--param", "NOPE=1",
+                        "--out", str(tmp_path / "o"), "--duration", "1"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 2
+    assert "NOPE" in p.stderr and "Traceback" not in p.stderr
