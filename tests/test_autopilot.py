@@ -335,10 +335,14 @@ def test_garbage_and_a_truncated_packet_are_counted_and_ignored(gcs):
 
 
 def test_failure_injection_follows_sys_failure_en(gcs):
+    assert math.isfinite(gcs.expect("VFR_HUD").airspeed)
     gcs.params.set("SYS_FAILURE_EN", 0)
     ack = gcs.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_AIRSPEED, mavlink.FAILURE_TYPE_WRONG)
     assert ack.result == mavlink.MAV_RESULT_DENIED                 # PX4's mavlink_receiver with SYS_FAILURE_EN 0
     gcs.params.set("SYS_FAILURE_EN", 1)
     ack = gcs.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_AIRSPEED, mavlink.FAILURE_TYPE_WRONG)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-    assert math.isnan(gcs.expect("VFR_HUD").airspeed)
+    assert gcs.expect("VFR_HUD", lambda m: math.isnan(m.airspeed))         # PX4: an invalid airspeed is NaN
+    gcs.inbox.clear()
+    assert gcs.expect("HEARTBEAT")
+    assert all(math.isnan(gcs.expect("VFR_HUD").airspeed) for _ in range(3))
