@@ -7,7 +7,7 @@ script replaces what is between with what it measures here, and leaves everythin
 * ``builtin`` (docs/controller.md) and ``table2`` (docs/tiltwing_transition.md): the built-in
   controller's missions, run now, and the tilt-wing's transitions beside the paper's Table 2;
 * ``px4_summary`` (README) and ``px4_results`` (docs/px4.md): the tables that
-  ``bench/px4_missions.py --md FILE`` wrote (``--px4 FILE`` once per campaign);
+  ``bench/missions_campaign.py --md FILE`` wrote (``--px4 FILE`` once per campaign);
 * ``lockstep`` (docs/px4.md): the output of ``bench/bench_px4_lockstep.py`` (``--lockstep FILE``).
 
     python bench/docs_figures.py [--px4 CAMPAIGN.md ...] [--lockstep LOCKSTEP.txt] [--check]
@@ -91,7 +91,7 @@ def _campaign(path: Path) -> tuple[str, list[str]]:
     title = lines[0].strip()
     table = [ln for ln in lines if ln.startswith("|")]
     if len(table) < 3:
-        raise SystemExit(f"docs_figures: {path} holds no table from bench/px4_missions.py")
+        raise SystemExit(f"docs_figures: {path} holds no table from bench/missions_campaign.py")
     return title, table
 
 
@@ -133,7 +133,7 @@ def replace_block(text: str, name: str, body: str) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--px4", type=Path, action="append", default=[], help="a table from bench/px4_missions.py --md")
+    ap.add_argument("--px4", type=Path, action="append", default=[], help="a table from bench/missions_campaign.py --md")
     ap.add_argument("--lockstep", type=Path, help="the output of bench/bench_px4_lockstep.py")
     ap.add_argument("--no-runs", action="store_true", help="leave the quick start and built-in blocks alone")
     ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a block would change")

@@ -83,6 +83,14 @@ def figure_size(v, verdict) -> tuple[float, float]:
     return 3.0 * minor, minor
 
 
+def _between(a, b, step_m: float = 2.0):
+    """Points from just after ``a`` to ``b`` (N, E m), at most ``step_m`` apart (``b`` alone without ``a``)."""
+    if a is None:
+        return [b]
+    k = max(1, math.ceil(math.hypot(b[0] - a[0], b[1] - a[1]) / step_m))
+    return [(a[0] + (b[0] - a[0]) * j / k, a[1] + (b[1] - a[1]) * j / k) for j in range(1, k + 1)]
+
+
 def fly_figure(v, verdict, mon, home, major_m: float, minor_m: float, orientation_deg: float) -> None:
     """Command one figure-eight and judge it (module docstring)."""
     tag = "clockwise" if major_m > 0 else "counter-clockwise"
@@ -95,21 +103,29 @@ def fly_figure(v, verdict, mon, home, major_m: float, minor_m: float, orientatio
     verdict.check(f"{tag}: DO_FIGURE_EIGHT accepted", result == 0, result, 0)
     t_fig = v.time_s()
     pts, order = points_of_interest(major_m, minor_m, orient)
-    index, out_of_order, t_on, seen_t = 0, [], None, -1.0
+    index, out_of_order, t_on, seen_t = 0, [], None, t_fig
+    last = mon.last()
+    prev = [(last.n_m, last.e_m) if last else None]
     track_max = 0.0
 
     def done() -> bool:
         nonlocal index, t_on, track_max, seen_t
         for smp in mon.since(seen_t + 1e-9):
             seen_t = smp.t_s
-            if index + 1 < len(order):          # PX4's order check, until the pass is complete
-                close = next((k for k, p in enumerate(pts) if abs(smp.n_m - p[0]) < CORRIDOR_M
-                              and abs(smp.e_m - p[1]) < CORRIDOR_M), None)
+            # PX4's order check, until the pass is complete, on the track between two samples at most
+            # 2 m apart: samples come every 20 ms of wall time, 0.6 s of autopilot time at 30x, which
+            # can step over a 20 m box
+            for n_m, e_m in _between(prev[0], (smp.n_m, smp.e_m)) if index + 1 < len(order) else ():
+                close = next((k for k, p in enumerate(pts) if abs(n_m - p[0]) < CORRIDOR_M
+                              and abs(e_m - p[1]) < CORRIDOR_M), None)
                 if close is not None and close != order[index]:
                     if close == order[index + 1]:
                         index += 1
                     elif index > 0:
                         out_of_order.append(close)
+                if index + 1 == len(order):
+                    break
+            prev[0] = (smp.n_m, smp.e_m)
             if index >= 1 and t_on is None:
                 t_on = smp.t_s
             if t_on is not None and smp.t_s <= t_on + TRACK_S:

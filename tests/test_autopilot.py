@@ -346,3 +346,40 @@ def test_failure_injection_follows_sys_failure_en(gcs):
     gcs.inbox.clear()
     assert gcs.expect("HEARTBEAT")
     assert all(math.isnan(gcs.expect("VFR_HUD").airspeed) for _ in range(3))
+
+
+def _figure_script():
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "missions" / "vtol_figure_eight.py"
+    spec = importlib.util.spec_from_file_location("vtol_figure_eight", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("major,orient_deg", [(150.0, 0.0), (-150.0, 30.0), (750.0, 0.0)])
+def test_figure_eight_path_is_px4s_figure_flown_in_its_tests_order(major, orient_deg):
+    """The path lies on the figure of PX4's test (its distance function) and passes its points of
+    interest in the order that test requires, both directions."""
+    from sitl.autopilot.guidance import figure_eight_path
+    f8 = _figure_script()
+    minor = abs(major) / 3.0
+    orient = math.radians(orient_deg)
+    pts = figure_eight_path(f8.CENTRE_NORTH_M, 0.0, major, minor, orient)
+    assert max(f8.distance_to_figure_m(n, e, major, minor, orient) for n, e in pts) < 1e-6
+    assert max(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:] + pts[:1])) < 2.5
+    poi, order = f8.points_of_interest(major, minor, orient)
+    seen = []
+    for n, e in pts + pts[:1]:
+        k = next((i for i, p in enumerate(poi) if abs(n - p[0]) < 3.0 and abs(e - p[1]) < 3.0), None)
+        if k is not None and (not seen or seen[-1] != k):
+            seen.append(k)
+    assert seen == order
+
+
+def test_the_figure_scripts_check_does_not_step_over_a_box_between_samples():
+    f8 = _figure_script()
+    pts = f8._between((0.0, 0.0), (15.0, 0.0))
+    assert pts[-1] == (15.0, 0.0) and all(b[0] - a[0] <= 2.0 + 1e-9 for a, b in zip([(0.0, 0.0)] + pts, pts))
+    assert f8._between(None, (3.0, 4.0)) == [(3.0, 4.0)]

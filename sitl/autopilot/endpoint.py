@@ -45,6 +45,7 @@ from .mission import Item, MissionRunner, check_item  # noqa: E402
 from .params import INT32, ParamTable  # noqa: E402
 
 API_BASE_PORT = 14540
+MAV_CMD_DO_FIGURE_EIGHT = 35    # MAVLink development.xml (PX4 takes it): not in pymavlink's common
 GCS_PORT = 14550
 COMP_ID = 1
 
@@ -346,7 +347,8 @@ class CommandServer:
     FLIGHT = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_VTOL_TAKEOFF,
               mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_VTOL_LAND, mavlink.MAV_CMD_DO_SET_MODE,
               mavlink.MAV_CMD_DO_VTOL_TRANSITION, mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_DO_CHANGE_SPEED,
-              mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_MISSION_START, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT}
+              mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_MISSION_START, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
+              MAV_CMD_DO_FIGURE_EIGHT}
 
     def __init__(self, ep: "Endpoint"):
         self.ep = ep
@@ -465,6 +467,11 @@ class CommandServer:
             return g.change_speed(int(_finite(p[0], 1)), _finite(p[1], -1.0))
         if cmd == mavlink.MAV_CMD_DO_REPOSITION:
             return self.reposition(g, st, c)
+        if cmd == MAV_CMD_DO_FIGURE_EIGHT:
+            n, e, h = self._position(g, c)
+            if n is None:
+                return "Figure-eight denied: no centre"
+            return g.figure_eight(st, n, e, h, p[0], p[1], p[3])
         return f"!Command {cmd} not supported"
 
     def set_mode(self, g, st: NavState, p) -> str | None:
@@ -486,13 +493,14 @@ class CommandServer:
             return g.takeoff(st)
         return None
 
-    def reposition(self, g, st: NavState, c: _Cmd) -> str | None:
+    def _position(self, g, c: _Cmd) -> tuple[float | None, float | None, float | None]:
+        """A command's position: (north, east) m from home and height above home (None: keep)."""
         if c.frame is None:
             lat, lon, alt, frame = c.x, c.y, c.z, mavlink.MAV_FRAME_GLOBAL
         else:
             lat, lon, alt, frame = c.x * 1e-7, c.y * 1e-7, c.z, c.frame
         if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0 and lon == 0):
-            return "Reposition denied: no position"
+            return None, None, None
         n, e = self.ep.geo.to_ned(lat, lon)
         if not math.isfinite(alt):
             h = None
@@ -500,6 +508,12 @@ class CommandServer:
             h = g.h_rest + alt
         else:
             h = alt - self.ep.geo.alt0_m
+        return n, e, h
+
+    def reposition(self, g, st: NavState, c: _Cmd) -> str | None:
+        n, e, h = self._position(g, c)
+        if n is None:
+            return "Reposition denied: no position"
         speed = c.params[0] if math.isfinite(c.params[0]) and c.params[0] > 0 else None
         return g.reposition(st, n, e, h, speed)
 

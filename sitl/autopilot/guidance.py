@@ -124,6 +124,9 @@ class TailsitterAirframe(Airframe):
     def _bind(self) -> None:
         c = self.ctrl
         c.speed_s, c.alt_s, c.head_s = self.speed, self.alt, self.heading
+        # the scenario runs' 15 deg/s would cap a 16 m/s turn at 61 m: 25 deg/s, the bank for it
+        # (27 deg on a 50 m circle) within the controller's 35
+        c.head_rate = math.radians(25.0)
 
     def mc_speed_max(self) -> float:
         return max(0.5, min(self.params["MPC_XY_CRUISE"], self.ctrl.v_lo))
@@ -685,6 +688,22 @@ class Guidance:
             self.tasks = [Goto(n, e, a, speed_m_s=speed, acc_m=1.0), Loiter(n, e, a)]
         return None
 
+    def figure_eight(self, st: NavState, cn: float, ce: float, alt: float | None, major: float, minor: float,
+                     orientation: float) -> str | None:
+        if not self.armed or self.landed == ON_GROUND:
+            return "Figure-eight denied: not flying"
+        if self.vtol not in (FW, TO_FW):
+            return "Figure-eight denied: fixed-wing flight only"
+        if not (math.isfinite(major) and math.isfinite(minor) and minor > 0 and abs(major) > 2.0 * minor):
+            return f"Figure-eight denied: radii {major:g}/{minor:g} m (|major| > 2 minor > 0)"
+        if minor < self.turn_radius(st) * 0.8:
+            return f"Figure-eight denied: a {minor:.0f} m circle is tighter than the {self.turn_radius(st):.0f} m turn"
+        self.mission_pause()
+        self.mode = "HOLD"
+        self.tasks = [FigureEight(cn, ce, self.alt_hold if alt is None else alt, major, minor,
+                                  orientation if math.isfinite(orientation) else 0.0)]
+        return None
+
     def change_speed(self, kind: int, speed: float) -> str | None:
         if not math.isfinite(speed) or speed == -1.0:
             return None if speed == -1.0 else "Speed change denied: not a number"
@@ -696,6 +715,94 @@ class Guidance:
         else:
             self.mc_speed = min(max(speed, 0.5), self.air.mc_speed_max())
         return None
+
+
+def figure_eight_path(cn: float, ce: float, major: float, minor: float, orientation: float,
+                      step_m: float = 2.0) -> list[tuple[float, float]]:
+    """PX4's figure-eight (``MAV_CMD_DO_FIGURE_EIGHT``) as a closed polyline (N, E m): two circles of
+    radius ``minor`` centred ``|major| - minor`` either side of the centre along the major axis
+    (at ``orientation`` rad from north), joined by the two tangents that cross at the centre;
+    ``major > 0`` flies the first (forward) lobe clockwise (seen from above), the other one
+    counter-clockwise; ``major < 0`` the mirror image.  Starts at the centre, heading into the
+    forward lobe on its left (west, at orientation 0) side, as PX4's test orders its points."""
+    d, m = abs(major) - minor, minor
+    if d <= m:
+        raise ValueError("|major radius| must exceed twice the minor radius")
+    phi = math.asin(m / d)
+    L = math.sqrt(d * d - m * m)
+    pts: list[tuple[float, float]] = []
+
+    def line(a, b):
+        n = max(2, int(math.hypot(b[0] - a[0], b[1] - a[1]) / step_m))
+        pts.extend((a[0] + (b[0] - a[0]) * k / n, a[1] + (b[1] - a[1]) * k / n) for k in range(n))
+
+    def arc(cx, th0, th1):
+        n = max(2, int(abs(th1 - th0) * m / step_m))
+        pts.extend((cx + m * math.cos(th0 + (th1 - th0) * k / n), m * math.sin(th0 + (th1 - th0) * k / n))
+                   for k in range(n))
+    t1 = (L * math.cos(phi), -L * math.sin(phi))        # forward lobe, left tangent point
+    t2 = (L * math.cos(phi), L * math.sin(phi))
+    a1 = math.atan2(t1[1], t1[0] - d)
+    a2 = math.atan2(t2[1], t2[0] - d)
+    line((0.0, 0.0), t1)
+    arc(d, a1, a2 + 2.0 * math.pi if a2 < a1 else a2)    # clockwise: increasing angle, through the tip
+    line(t2, (-t2[0], -t2[1]))                           # through the centre to the other lobe
+    b1 = math.atan2(-t2[1], -t2[0] + d)
+    b2 = math.atan2(-t1[1], -t1[0] + d)
+    arc(-d, b1, b2 - 2.0 * math.pi if b2 > b1 else b2)   # counter-clockwise: decreasing angle
+    line((-t1[0], -t1[1]), (0.0, 0.0))
+    sgn = 1.0 if major > 0 else -1.0
+    c, s = math.cos(orientation), math.sin(orientation)
+    return [(cn + c * a - s * sgn * b, ce + s * a + c * sgn * b) for a, b in pts]
+
+
+@dataclass
+class FigureEight(Task):
+    """Fly :func:`figure_eight_path` for ever (wing-borne): the line vector field on the polyline's
+    segment nearest the vehicle, its direction taken ``V HEADING_LAG_S / 2`` ahead along the path
+    (the heading's lag partly made up for in the curves)."""
+    cn: float
+    ce: float
+    alt_m: float
+    major: float
+    minor: float
+    orientation: float
+    name: str = "figure-eight"
+    pts: list | None = None
+    i: int | None = None
+
+    def start(self, g, st):
+        self.pts = figure_eight_path(self.cn, self.ce, self.major, self.minor, self.orientation)
+
+    def step(self, g, st):
+        pts, n = self.pts, len(self.pts)
+
+        def dist2(k):
+            return (pts[k][0] - st.n) ** 2 + (pts[k][1] - st.e) ** 2
+        if self.i is None:
+            # joined where the path runs the way the vehicle flies (no U-turn onto it)
+            def along(k):
+                a, b = pts[k], pts[(k + 1) % n]
+                return (b[0] - a[0]) * st.vn + (b[1] - a[1]) * st.ve
+            same_way = [k for k in range(n) if along(k) > 0.0] or list(range(n))
+            self.i = min(same_way, key=dist2)
+        else:
+            # forward only, by what the vehicle can fly in a step (points 2 m apart): the crossing
+            # is not a shortcut, and the path never runs ahead of a vehicle that is off it
+            self.i = min(((self.i + k) % n for k in range(-3, 12)), key=dist2)
+        i = self.i
+        a, b = pts[i], pts[(i + 1) % n]
+        chi_seg = math.atan2(b[1] - a[1], b[0] - a[0])
+        e_py = -math.sin(chi_seg) * (st.n - a[0]) + math.cos(chi_seg) * (st.e - a[1])
+        v = g.cruise_speed()
+        # half the lag ahead and a stiff field: 1.1-1.3 m from the figure (offline, both vehicles),
+        # against 4.8-20 m with the whole lag and k = 1 / (minor / 2)
+        ahead = int(0.5 * v * g.air.HEADING_LAG_S / 2.0)        # points are ~2 m apart
+        a2, b2 = pts[(i + ahead) % n], pts[(i + ahead + 1) % n]
+        chi_q = math.atan2(b2[1] - a2[1], b2[0] - a2[0])
+        k = 3.0 / max(0.5 * self.minor, 20.0)
+        g.cruise(st, chi_q - math.radians(80.0) * (2.0 / math.pi) * math.atan(k * e_py), self.alt_m)
+        return False
 
 
 @dataclass
@@ -721,8 +828,9 @@ class HoldHere(Task):
 class _BackTransitionAt(Task):
     """Fly to ``(n, e)`` wing-borne and back-transition so as to stop over it: home on the point
     (course = its bearing) and start the back transition ``d_stop = V^2 / (2 VT_B_DEC_MSS)`` before
-    it once the course points at it (within 30 deg); closer than that and not pointing at it, fly
-    straight on until ``d_stop + 2 R`` away (``R`` the planned turn radius), then home again.
+    it once the course points at it (within 30 deg); closer than that and not pointing at it, or
+    within ``2 R`` and more than 60 deg off (where homing would circle it), fly straight on until
+    ``d_stop + R`` away (``R`` the radius it turns at), then home again.
     Done when it hovers."""
     n: float
     e: float
@@ -741,11 +849,18 @@ class _BackTransitionAt(Task):
         v = max(st.ground_speed, 1.0)
         d_stop = v * v / (2.0 * g.params["VT_B_DEC_MSS"])
         course = math.atan2(st.ve, st.vn)
-        aligned = abs(wrap(course - brg)) < math.radians(30.0)
+        err = abs(wrap(course - brg))
+        aligned = err < math.radians(30.0)
+        r_turn = g.cruise_speed() / g.air.turn_rate_max(g.cruise_speed())
         if self.outbound:
-            if d > d_stop + 2.0 * g.turn_radius(st):
+            if d > d_stop + r_turn:
                 self.outbound = False
             g.cruise(st, self.out_course, self.alt_m)
+            return False
+        if d < 2.0 * r_turn and err > math.radians(60.0) and d > d_stop:
+            # the point inside the turning circle: turning at it would circle it; straight on first
+            self.outbound, self.out_course = True, course
+            g.cruise(st, course, self.alt_m)
             return False
         if d <= d_stop:
             if aligned:

@@ -1,14 +1,16 @@
-"""PX4's VTOL test cases against the real PX4, repeated: pass counts and figures per vehicle and case.
+"""The project's VTOL missions flown by an autopilot, repeated: pass counts and figures per vehicle and case.
 
-Every run is ``vtol-sitl fly --vehicle V --autopilot px4 (--script S | --mission P)`` in its own
-output folder and PX4 instance, ``--parallel`` of them at a time; the figures are read from each
+Every run is ``vtol-sitl fly --vehicle V --autopilot A (--script S | --mission P)`` in its own
+output folder and instance, ``--parallel`` of them at a time; the figures are read from each
 run's ``summary.json`` (the mission's verdict).  Prints a Markdown table (and writes it with
 ``--md FILE``):
 
-    python bench/px4_missions.py --runs 10 --max-speed --parallel 2 --out /tmp/px4-campaign
-    python bench/px4_missions.py --runs 10 --speed-factor 1 --parallel 8 --out /tmp/px4-campaign-1x
+    python bench/missions_campaign.py --runs 10 --max-speed --parallel 2 --out /tmp/px4-campaign
+    python bench/missions_campaign.py --runs 10 --speed-factor 1 --parallel 8 --out /tmp/px4-campaign-1x
+    python bench/missions_campaign.py --autopilot builtin --runs 10 --max-speed --parallel 2 --out /tmp/builtin
 
-Needs a PX4 SITL build (``$PX4_BUILD_DIR`` or ``../shared/px4/px4_sitl_default``).
+``--autopilot px4`` (the default) needs a PX4 SITL build (``$PX4_BUILD_DIR`` or
+``../shared/px4/px4_sitl_default``); ``builtin`` needs nothing.
 """
 from __future__ import annotations
 
@@ -27,16 +29,18 @@ CASES = {
     "plan": ("--mission", ROOT / "missions" / "vtol_mission.plan"),
     "figure8": ("--script", ROOT / "missions" / "vtol_figure_eight.py"),
     "airspeed": ("--script", ROOT / "missions" / "vtol_airspeed_failure.py"),
+    "waypoints": ("--script", ROOT / "missions" / "vtol_waypoints_rtl.py"),
 }
 FIRST_INSTANCE = 1          # instances 1..9: PX4 gives each its own MAVSDK port (14540+N)
 
 
-def _fly(vehicle: str, case: str, run: int, instance: int, pace: list[str], build: Path, out: Path) -> dict:
+def _fly(vehicle: str, case: str, run: int, instance: int, pace: list[str], autopilot: str, build: Path | None,
+         out: Path) -> dict:
     kind, path = CASES[case]
     d = out / f"{vehicle}_{case}_{run:02d}"
     cmd = [sys.executable, "-c", "import sys; from sitl.cli import main; sys.exit(main())", "fly",
-           "--vehicle", vehicle, "--autopilot", "px4", kind, str(path), "--instance", str(instance),
-           "--out", str(d), "--quiet", "--px4-build", str(build), *pace]
+           "--vehicle", vehicle, "--autopilot", autopilot, kind, str(path), "--instance", str(instance),
+           "--out", str(d), "--quiet", *(["--px4-build", str(build)] if build else []), *pace]
     t0 = time.monotonic()
     p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=3600)
     wall = time.monotonic() - t0
@@ -63,15 +67,16 @@ def _span(xs: list[float], fmt: str = "{:.2f}") -> str:
     return fmt.format(lo) if lo == hi else f"{fmt.format(lo)}-{fmt.format(hi)}"
 
 
-def table(results: list[dict], pace: str) -> str:
+def table(results: list[dict], pace: str, autopilot: str = "px4") -> str:
     rows = ["| vehicle | case | passed | time to fixed-wing, s | altitude lost, front, m | altitude lost, back, m "
-            "| landing error, m | disarmed after RTL / end, s | lockstep x real time | failures |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "| landing error, m | disarmed after RTL / end, s | cross-track on legs, m | wall time, s "
+            "| lockstep x real time | failures |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     keys = sorted({(r["vehicle"], r["case"]) for r in results}, key=lambda k: (k[0], list(CASES).index(k[1])))
     for vehicle, case in keys:
         rs = [r for r in results if (r["vehicle"], r["case"]) == (vehicle, case)]
         passed = sum(1 for r in rs if r["exit"] == 0)
-        fw, front, back, land, disarm, rtf, why = [], [], [], [], [], [], []
+        fw, front, back, land, disarm, rtf, why, xt = [], [], [], [], [], [], [], []
         for r in rs:
             c = _criteria(r)
             fw += _pick(c, "fixed-wing within")
@@ -79,6 +84,7 @@ def table(results: list[dict], pace: str) -> str:
             back += _pick(c, "altitude lost in the back")
             land += _pick(c, "landed within")
             disarm += _pick(c, "disarmed within")
+            xt += _pick(c, "cross-track error")
             if r["summary"].get("real_time_factor"):
                 rtf.append(r["summary"]["real_time_factor"])
             if r["exit"] != 0:
@@ -86,8 +92,10 @@ def table(results: list[dict], pace: str) -> str:
                 why.append(f"run {r['run']}: " + (", ".join(bad) if bad else r["summary"].get("message", "?")[:80]))
         rtf_text = f"{statistics.mean(rtf):.1f}" if rtf else "-"
         rows.append(f"| {vehicle} | {case} | {passed}/{len(rs)} | {_span(fw)} | {_span(front)} | {_span(back)} | "
-                    f"{_span(land)} | {_span(disarm, '{:.0f}')} | {rtf_text} | {'; '.join(why) or '-'} |")
-    return f"PX4 VTOL cases, {pace}, {len(results)} flights\n\n" + "\n".join(rows)
+                    f"{_span(land)} | {_span(disarm, '{:.0f}')} | {_span(xt, '{:.1f}')} | "
+                    f"{_span([r['wall_s'] for r in rs], '{:.0f}')} | {rtf_text} | {'; '.join(why) or '-'} |")
+    who = "PX4" if autopilot == "px4" else "Built-in autopilot"
+    return f"{who} VTOL cases, {pace}, {len(results)} flights\n\n" + "\n".join(rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--max-speed", action="store_true")
     ap.add_argument("--vehicles", default="tailsitter,tiltwing")
     ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--autopilot", default="px4", choices=("px4", "builtin"))
     ap.add_argument("--parallel", type=int, default=1)
     ap.add_argument("--first-instance", type=int, default=FIRST_INSTANCE,
                     help="PX4 instances from this one (two campaigns side by side: 1 and 7)")
@@ -105,11 +114,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--md", type=Path, default=None, help="also write the table here")
     args = ap.parse_args(argv)
     if not (1 <= args.parallel and 1 <= args.first_instance and args.first_instance + args.parallel - 1 <= 9):
-        ap.error("--first-instance and --parallel: PX4 instances within 1..9")
-    from sitl.px4.launcher import find_build
-    build = find_build()
-    if build is None:
-        ap.error("no PX4 SITL build: set PX4_BUILD_DIR (or put one at ../shared/px4/px4_sitl_default)")
+        ap.error("--first-instance and --parallel: instances within 1..9")
+    build = None
+    if args.autopilot == "px4":
+        from sitl.px4.launcher import find_build
+        build = find_build()
+        if build is None:
+            ap.error("no PX4 SITL build: set PX4_BUILD_DIR (or put one at ../shared/px4/px4_sitl_default)")
     pace = ["--max-speed"] if args.max_speed or args.speed_factor is None else ["--speed-factor", f"{args.speed_factor:g}"]
     pace_text = "max speed" if pace == ["--max-speed"] else f"speed factor {args.speed_factor:g}"
     jobs = [(v, c, k) for k in range(1, args.runs + 1) for v in args.vehicles.split(",") for c in args.cases.split(",")]
@@ -120,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     def work(job):
         inst = free.pop()
         try:
-            r = _fly(*job, inst, pace, build.root, args.out)
+            r = _fly(*job, inst, pace, args.autopilot, build.root if build else None, args.out)
         finally:
             free.append(inst)
         mark = "ok " if r["exit"] == 0 else f"FAIL ({r['exit']})"
@@ -131,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "results.json").write_text(json.dumps(
         [{k: r[k] for k in ("vehicle", "case", "run", "exit", "wall_s")} | {"criteria": _criteria(r)} for r in results],
         indent=1))
-    text = table(results, pace_text)
+    text = table(results, pace_text, args.autopilot)
     print()
     print(text)
     if args.md:
