@@ -8,9 +8,12 @@ script replaces what is between with what it measures here, and leaves everythin
   controller's missions, run now, and the tilt-wing's transitions beside the paper's Table 2;
 * ``px4_summary`` (README) and ``px4_results`` (docs/px4.md): the tables that
   ``bench/missions_campaign.py --md FILE`` wrote (``--px4 FILE`` once per campaign);
+* ``builtin_summary`` (README) and ``builtin_results`` (docs/autopilot.md): the same for the
+  built-in autopilot (``bench/missions_campaign.py --autopilot builtin --md FILE``, ``--builtin FILE``);
 * ``lockstep`` (docs/px4.md): the output of ``bench/bench_px4_lockstep.py`` (``--lockstep FILE``).
 
-    python bench/docs_figures.py [--px4 CAMPAIGN.md ...] [--lockstep LOCKSTEP.txt] [--check]
+    python bench/docs_figures.py [--px4 CAMPAIGN.md ...] [--builtin CAMPAIGN.md ...] [--lockstep LOCKSTEP.txt]
+                                 [--check]
 
 ``--check`` writes nothing and exits 1 when a block would change (the runs are deterministic on
 one machine; another machine's round-off may move the last digit).
@@ -134,18 +137,23 @@ def replace_block(text: str, name: str, body: str) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--px4", type=Path, action="append", default=[], help="a table from bench/missions_campaign.py --md")
+    ap.add_argument("--builtin", type=Path, action="append", default=[],
+                    help="a table from bench/missions_campaign.py --autopilot builtin --md")
     ap.add_argument("--lockstep", type=Path, help="the output of bench/bench_px4_lockstep.py")
     ap.add_argument("--no-runs", action="store_true", help="leave the quick start and built-in blocks alone")
     ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a block would change")
     args = ap.parse_args()
     blocks: dict[str, dict[str, str]] = {"README.md": {}, "docs/controller.md": {}, "docs/px4.md": {},
-                                         "docs/tiltwing_transition.md": {}}
+                                         "docs/tiltwing_transition.md": {}, "docs/autopilot.md": {}}
     if not args.no_runs:
         blocks["README.md"]["quickstart"] = quickstart()
         blocks["docs/controller.md"]["builtin"], blocks["docs/tiltwing_transition.md"]["table2"] = builtin()
     if args.px4:
         blocks["README.md"]["px4_summary"] = px4_summary(args.px4)
         blocks["docs/px4.md"]["px4_results"] = px4_results(args.px4)
+    if args.builtin:
+        blocks["README.md"]["builtin_summary"] = px4_summary(args.builtin)
+        blocks["docs/autopilot.md"]["builtin_results"] = px4_results(args.builtin)
     if args.lockstep:
         blocks["docs/px4.md"]["lockstep"] = lockstep(args.lockstep)
     changed = []

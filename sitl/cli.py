@@ -104,6 +104,8 @@ def _parser() -> argparse.ArgumentParser:
     fm.add_argument("--script", metavar="FILE.py", help="a MAVSDK-Python script, run as: python FILE.py URL")
     f.add_argument("--mavlink", action="append", default=[], metavar="udp://HOST:PORT",
                    help="builtin: one more MAVLink output (besides 14540+N and 14550), may be repeated")
+    f.add_argument("--mavlink-key", metavar="HEX",
+                   help="builtin: sign MAVLink 2 with this 32-byte key (64 hex digits) and accept only signed packets")
     f.add_argument("--ready-timeout", type=float, default=120.0,
                    help="wall s for the autopilot to be ready to arm (default 120)")
     f.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
@@ -296,7 +298,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         out=Path(args.out) if args.out else Path("out") / f"fly-{name}", duration_s=args.duration,
         mission=Path(args.mission) if args.mission else None, script=Path(args.script) if args.script else None,
         transport=args.transport, seed=args.seed, ready_timeout_s=args.ready_timeout, quiet=args.quiet,
-        verbose=args.verbose, mavlink=list(args.mavlink))
+        verbose=args.verbose, mavlink=list(args.mavlink), mavlink_key=args.mavlink_key)
     return fly(opts)
 
 

@@ -68,6 +68,7 @@ class FlyOptions:
     quiet: bool = False
     verbose: bool = False
     mavlink: list[str] = field(default_factory=list)     # builtin: more outputs, udp://HOST:PORT
+    mavlink_key: str | None = None                        # builtin: MAVLink 2 signing key, 64 hex digits
 
 
 def _say(opts: FlyOptions, msg: str) -> None:
@@ -107,6 +108,16 @@ def check_options(opts: FlyOptions) -> None:
             parse_mavlink_url(url)
         except ValueError as e:
             raise ConfigError(where, "--mavlink", str(e)) from None
+    if opts.mavlink_key is not None:
+        if opts.autopilot != "builtin":
+            raise ConfigError(where, "--mavlink-key", "only with --autopilot builtin (PX4 signs with its own "
+                                                      "MAV_SIGN_CFG and key file)")
+        try:
+            key = bytes.fromhex(opts.mavlink_key)
+        except ValueError:
+            key = b""
+        if len(key) != 32:
+            raise ConfigError(where, "--mavlink-key", f"64 hex digits (a 32-byte key), got {opts.mavlink_key!r}")
     for name in opts.params:
         if not name or not all(c.isalnum() or c == "_" for c in name) or len(name) > 16:
             raise ConfigError(where, "--param", f"NAME=VALUE with a PX4 parameter name (A-Z, 0-9, _; at most "

@@ -115,18 +115,26 @@ class Gcs:
     """A pymavlink ground station on an ephemeral loopback port, with the autopilot stepping in a
     thread; ``expect`` waits (bounded) for a message."""
 
-    def __init__(self, kind: str = "tailsitter", ready_after_s: float = 0.5):
+    def __init__(self, kind: str = "tailsitter", ready_after_s: float = 0.5, key: bytes | None = None,
+                 gcs_key: bytes | None = None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.05)
         self.v = load_vehicle(kind)
         self.x = _ground_state(self.v)
         self.params = ParamTable(vehicle_overrides(self.v, 0))
-        self.ep = Endpoint(EndpointConfig(api_port=self.sock.getsockname()[1], gcs_port=None), self.params)
+        self.ep = Endpoint(EndpointConfig(api_port=self.sock.getsockname()[1], gcs_port=None, signing_key=key),
+                           self.params)
         self.ap = BuiltinAutopilot(self.v, 1000, self.params, endpoint=self.ep, speed_factor=None,
                                    ready_after_s=ready_after_s)
         self.mav = mavlink.MAVLink(None, 245, 190)
         self.mav.robust_parsing = True
+        self.raw_in: list[bytes] = []
+        if gcs_key is not None:
+            self.mav.signing.secret_key = gcs_key
+            self.mav.signing.link_id = 1
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+            self.mav.signing.sign_outgoing = True
         self.u = self.ap.reset(0, self.x)
         self.addr = ("127.0.0.1", self.ep.link.port)
         self._stop = threading.Event()
@@ -161,7 +169,11 @@ class Gcs:
                 data, _ = self.sock.recvfrom(65535)
             except socket.timeout:
                 continue
-            self.inbox.extend(m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+            self.raw_in.append(data[:3])
+            try:
+                self.inbox.extend(m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+            except mavlink.MAVError:
+                pass
         raise AssertionError(f"no {mtype} within {timeout_s} s")
 
     def command(self, cmd: int, *p, timeout_s: float = 5.0):
@@ -383,3 +395,76 @@ def test_the_figure_scripts_check_does_not_step_over_a_box_between_samples():
     pts = f8._between((0.0, 0.0), (15.0, 0.0))
     assert pts[-1] == (15.0, 0.0) and all(b[0] - a[0] <= 2.0 + 1e-9 for a, b in zip([(0.0, 0.0)] + pts, pts))
     assert f8._between(None, (3.0, 4.0)) == [(3.0, 4.0)]
+
+
+def test_signed_link_answers_signed_packets_only():
+    key = bytes(range(32))
+    g = Gcs(key=key, gcs_key=key)
+    try:
+        g.send(mavlink.MAVLink_param_request_read_message(1, 1, b"RTL_RETURN_ALT", -1))
+        assert g.expect("PARAM_VALUE", lambda m: m.param_id == "RTL_RETURN_ALT")
+        assert all(h[0] == 0xFD and h[2] & mavlink.MAVLINK_IFLAG_SIGNED for h in g.raw_in)   # every reply signed
+    finally:
+        g.close()
+    g = Gcs(key=key)                                    # a ground station without the key
+    try:
+        g.send(mavlink.MAVLink_param_request_read_message(1, 1, b"RTL_RETURN_ALT", -1))
+        with pytest.raises(AssertionError):
+            g.expect("PARAM_VALUE", timeout_s=1.5)
+        assert g.ep.link.received == 0
+    finally:
+        g.close()
+
+
+def _offline(kind: str = "tailsitter"):
+    v = load_vehicle(kind)
+    x = _ground_state(v)
+    params = ParamTable(vehicle_overrides(v, 0))
+    ap = BuiltinAutopilot(v, 1000, params, speed_factor=None)
+    u = ap.reset(0, x)
+    state = {"k": 0, "u": u}
+
+    def run_until(cond, t_max):
+        while state["k"] * 1e-3 < t_max:
+            v.step(x, state["u"], 1e-3, ap.period_steps, state["k"] * 1e-3)
+            state["k"] += ap.period_steps
+            state["u"] = ap.update(state["k"] * 1000, x)
+            if cond():
+                return state["k"] * 1e-3
+        raise AssertionError(f"not within {t_max} s: {ap.guidance.events[-3:]}")
+    return ap, x, run_until
+
+
+def test_reposition_in_hover_goes_there_and_holds():
+    ap, x, run_until = _offline()
+    g = ap.guidance
+    run_until(lambda: g.ready, 5.0)
+    assert g.arm(ap.nav) is None and g.takeoff(ap.nav, 10.0) is None
+    run_until(lambda: g.mode == "HOLD" and g.landed == "IN_AIR", 40.0)
+    assert g.reposition(ap.nav, 30.0, -20.0, g.h_rest + 15.0, None) is None
+    run_until(lambda: math.hypot(x[0] - 30.0, x[1] + 20.0) < 1.0 and abs(-x[2] - g.h_rest - 15.0) < 0.5, 90.0)
+    assert g.vtol == "MC" and g.mode == "HOLD"
+
+
+def test_a_mission_with_a_timed_loiter_and_a_vtol_landing_ends_landed_on_its_point():
+    from sitl.autopilot.mission import Item, MissionRunner
+    ap, x, run_until = _offline()
+    g = ap.guidance
+    geo = Geo(47.397742, 8.545594, 0.0)
+
+    def at(n, e):
+        lat, lon, _ = geo.to_geo(n, e, 0.0)
+        return round(lat * 1e7), round(lon * 1e7)
+    items = [Item(0, 3, 84, 1, 1, 0, 0, 0, 0, *at(0, 0), 20.0),                 # VTOL take-off, then fixed-wing
+             Item(1, 3, 16, 0, 1, 0, 0, 0, 0, *at(300, 0), 30.0),
+             Item(2, 3, 19, 0, 1, 20.0, 0, 80.0, 0, *at(300, 300), 30.0),       # loiter 20 s, 80 m
+             Item(3, 3, 85, 0, 1, 0, 0, 0, 0, *at(-50, 100), 0.0)]              # VTOL landing there
+    g.mission = MissionRunner(items, geo.to_ned, 0.0)
+    run_until(lambda: g.ready, 5.0)
+    assert g.arm(ap.nav) is None and g.start_mission(ap.nav) is None
+    t_loiter = run_until(lambda: g.mission.current == 2 and g.vtol == "FW", 200.0)
+    t_left = run_until(lambda: g.mission.current == 3, 400.0)
+    assert t_left - t_loiter >= 20.0                    # at least the loiter's time
+    run_until(lambda: not g.armed, 600.0)
+    assert g.mission.finished and g.mission.reached == [0, 1, 2, 3]
+    assert math.hypot(x[0] + 50.0, x[1] - 100.0) < 2.0 and g.landed == "ON_GROUND"

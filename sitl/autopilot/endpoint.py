@@ -170,10 +170,12 @@ class TelemetryServer:
         self.interval_s = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
         self.next_t = {k: 0.0 for k in DEFAULT_RATES_HZ}
         self.once: set[int] = set()         # REQUEST_MESSAGE: sent at the next tick
+        self.requests: list[tuple[float, int, float]] = []     # SET_MESSAGE_INTERVAL: (t s, id, us)
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         if msg_id not in self.builders():
             return False
+        self.requests.append((round(self.ep.t, 3), msg_id, interval_us))
         if interval_us == -1:
             self.interval_s.pop(msg_id, None)
         elif interval_us == 0:
@@ -533,6 +535,7 @@ class MissionServer:
         self.runner: MissionRunner | None = None
         self.pending: MissionRunner | None | bool = False      # False: nothing to hand over
         self.upload: dict | None = None
+        self.pending_current: int | None = None
         self.reached_sent = 0
         self.counts = {"uploads": 0, "rejected": 0, "downloads": 0}
 
@@ -661,18 +664,19 @@ class MissionServer:
             self.pending_current = seq
         return None
 
-    def apply(self, g) -> None:
-        """Simulation thread: a new mission or a new current item."""
+    def apply(self, g, st: NavState) -> None:
+        """Simulation thread: a new mission (a mission being flown is left for HOLD) or a new
+        current item."""
         with self.lock:
             pending, self.pending = self.pending, False
-            cur = getattr(self, "pending_current", None)
+            cur = self.pending_current
             self.pending_current = None
         if pending is not False:
             self.runner = pending
             self.reached_sent = 0
             g.mission = pending
             if g.mode == "MISSION":
-                g.set_mode_hold(g_nav(self.ep))
+                g.set_mode_hold(st)
         if cur is not None and self.runner is not None:
             self.runner.set_current(cur)
             if g.mode == "MISSION":
@@ -688,10 +692,6 @@ class MissionServer:
             self.ep.link.send(mavlink.MAVLink_mission_item_reached_message(r.reached[self.reached_sent]))
             self.reached_sent += 1
             self.ep.telemetry.once.add(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT)
-
-
-def g_nav(ep: "Endpoint") -> NavState:
-    return ep.st
 
 
 # --- parameters ------------------------------------------------------------------------------------------
@@ -868,7 +868,7 @@ class Endpoint:
     def apply_commands(self, src, st: NavState) -> None:
         self.st = st
         self.t = st.t
-        self.missions.apply(src.guidance)
+        self.missions.apply(src.guidance, st)
         self.commands.apply(src, st)
 
     def tick(self, src, t: float, x, st: NavState) -> None:
@@ -893,5 +893,6 @@ class Endpoint:
         return {"system_id": self.system_id, "port": link.port if link else None,
                 "targets": [f"{h}:{p}" for h, p in self.targets()],
                 "sent": link.sent if link else 0, "received": link.received if link else 0,
-                "bad_packets": link.bad if link else 0, "handler_errors": self.errors[:10], **self.commands.counts, **self.missions.counts,
+                "bad_packets": link.bad if link else 0, "handler_errors": self.errors[:10],
+                "message_interval_requests": self.telemetry.requests[:50], **self.commands.counts, **self.missions.counts,
                 **{f"param_{k}": v for k, v in self.param_server.counts.items()}}

@@ -77,8 +77,10 @@ def fly_builtin(opts: FlyOptions, kind: str) -> int:
     placeholder.close()
     params = _params(opts, vehicle)
     extra = [parse_mavlink_url(u) for u in opts.mavlink]
+    key = bytes.fromhex(opts.mavlink_key) if opts.mavlink_key else None
     endpoint = Endpoint(EndpointConfig(instance=opts.instance, home=(sc.home_lat_deg, sc.home_lon_deg,
-                                                                     sc.home_alt_msl_m), extra=extra), params)
+                                                                     sc.home_alt_msl_m), extra=extra,
+                                       signing_key=key), params)
     speed = None if opts.max_speed else (opts.speed_factor if opts.speed_factor is not None else 1.0)
     proc = BuiltinProcess(opts.out)
     source = BuiltinAutopilot(vehicle, sc.physics_rate_hz, params, endpoint=endpoint, speed_factor=speed)

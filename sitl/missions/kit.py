@@ -161,6 +161,15 @@ class Vehicle:
                     self.vtol_changes.append((self.time_s(), name))
         self._vtol_handle = self.telemetry.subscribe_vtol_state(on_vtol)
 
+    def fast_vtol_state(self) -> None:
+        """EXTENDED_SYS_STATE at 20 Hz, asked again: MAVSDK's Action plugin asks for it at 1 Hz when
+        it is enabled (``action_impl.cpp``, fire-and-forget), which can land after the request of
+        ``__init__`` (seen: 0.44 s after it) and then delays every VTOL state by up to 1 s."""
+        try:
+            self.telemetry.set_rate_vtol_state(20.0)
+        except Exception:
+            pass
+
     def vtol_state_reached(self, name: str, since_s: float) -> float | None:
         """The autopilot time the VTOL state first became ``name`` after ``since_s`` (None: not yet)."""
         with self._vtol_lock:
@@ -242,6 +251,7 @@ class Vehicle:
         :meth:`height_m` measures from."""
         dt = self.wait(lambda: self.telemetry.health_all_ok(), timeout_s, "health_all_ok")
         self.home_amsl_m = self.telemetry.home().absolute_altitude_m
+        self.fast_vtol_state()
         return dt
 
     def height_m(self, pos=None) -> float:
@@ -426,6 +436,7 @@ def to_fixed_wing(v: Vehicle, verdict: Verdict, within_s: float = 5.0) -> float:
     returned); the time from before the command, which adds the acknowledgement's round trip (in
     lockstep: its wall time times the speed factor), is kept as a figure. Returns the autopilot
     time fixed-wing was reached."""
+    v.fast_vtol_state()
     t_cmd = v.time_s()
     verdict.event(t_cmd, "transition to fixed-wing")
     v.action.transition_to_fixedwing()
