@@ -10,7 +10,8 @@ script replaces what is between with what it measures here, and leaves everythin
   ``bench/missions_campaign.py --md FILE`` wrote (``--px4 FILE`` once per campaign);
 * ``builtin_summary`` (README) and ``builtin_results`` (docs/autopilot.md): the same for the
   built-in autopilot (``bench/missions_campaign.py --autopilot builtin --md FILE``, ``--builtin FILE``);
-* ``lockstep`` (docs/px4.md): the output of ``bench/bench_px4_lockstep.py`` (``--lockstep FILE``).
+* ``lockstep`` (docs/px4.md): the output of ``bench/bench_px4_lockstep.py`` (``--lockstep FILE``);
+* ``sweep`` (docs/ci.md): ``bench/bench_sweep.py``'s output and a sweep's ``summary.md`` (``--sweep FILE``).
 
     python bench/docs_figures.py [--px4 CAMPAIGN.md ...] [--builtin CAMPAIGN.md ...] [--lockstep LOCKSTEP.txt]
                                  [--check]
@@ -140,11 +141,13 @@ def main() -> int:
     ap.add_argument("--builtin", type=Path, action="append", default=[],
                     help="a table from bench/missions_campaign.py --autopilot builtin --md")
     ap.add_argument("--lockstep", type=Path, help="the output of bench/bench_px4_lockstep.py")
+    ap.add_argument("--sweep", type=Path, action="append", default=[],
+                    help="the output of bench/bench_sweep.py, a sweep's summary.md (docs/ci.md)")
     ap.add_argument("--no-runs", action="store_true", help="leave the quick start and built-in blocks alone")
     ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a block would change")
     args = ap.parse_args()
     blocks: dict[str, dict[str, str]] = {"README.md": {}, "docs/controller.md": {}, "docs/px4.md": {},
-                                         "docs/tiltwing_transition.md": {}, "docs/autopilot.md": {}}
+                                         "docs/tiltwing_transition.md": {}, "docs/autopilot.md": {}, "docs/ci.md": {}}
     if not args.no_runs:
         blocks["README.md"]["quickstart"] = quickstart()
         blocks["docs/controller.md"]["builtin"], blocks["docs/tiltwing_transition.md"]["table2"] = builtin()
@@ -156,6 +159,10 @@ def main() -> int:
         blocks["docs/autopilot.md"]["builtin_results"] = px4_results(args.builtin)
     if args.lockstep:
         blocks["docs/px4.md"]["lockstep"] = lockstep(args.lockstep)
+    if args.sweep:
+        blocks["docs/ci.md"]["sweep"] = "\n\n".join(
+            lockstep(f) if f.suffix != ".md" else f.read_text().replace("# ", "**", 1).replace(
+                "\n", "**\n", 1).rstrip("\n") for f in args.sweep)
     changed = []
     for rel, new in blocks.items():
         path = ROOT / rel

@@ -5,6 +5,7 @@ import argparse
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 from vehicle_models.errors import ConfigError
@@ -33,7 +34,14 @@ EXAMPLES = {
   vtol-sitl bridge --vehicle tiltwing --udp 127.0.0.1:14560 --max-speed""",
     "fly": """examples:
   vtol-sitl fly --vehicle tiltwing --autopilot px4 --mission missions/vtol_mission.plan --max-speed
-  vtol-sitl fly --vehicle tailsitter --autopilot px4     # fly it from QGroundControl; Ctrl-C ends""",
+  vtol-sitl fly --vehicle tailsitter --autopilot px4     # fly it from QGroundControl; Ctrl-C ends
+  vtol-sitl fly --vehicle tiltwing --autopilot builtin --script missions/vtol_waypoints_rtl.py --max-speed""",
+    "test": """examples:
+  vtol-sitl test missions/suite.toml --junit out/junit.xml
+  vtol-sitl test missions/suite.toml -j 2 --case 'tiltwing*' --repeat 5 --out out/flakes""",
+    "sweep": """examples:
+  vtol-sitl sweep missions/sweep_tiltwing_transition.toml --workers 2
+  vtol-sitl sweep missions/sweep_tiltwing_transition.toml --dask tcp://scheduler:8786 --resume""",
 }
 
 
@@ -112,6 +120,22 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--out", help="output directory (default: out/fly-<vehicle>)")
     f.add_argument("--quiet", action="store_true", help="print nothing but errors")
     f.add_argument("--verbose", action="store_true", help="also print the autopilot's console")
+    t = _sub(sub, "test", "run a suite of cases (scenarios, missions) in parallel: JUnit XML, report, exit 1 on a failure")
+    t.add_argument("suite", help="a suite TOML ([[case]] tables; docs/ci.md)")
+    t.add_argument("-j", "--jobs", type=int, default=None, help="cases at a time (default: the cores)")
+    t.add_argument("--junit", help="write the JUnit XML here too (default OUT/junit.xml)")
+    t.add_argument("--repeat", type=int, help="repeats of every case (default: each case's own)")
+    t.add_argument("--case", help="only the cases whose name matches this glob")
+    t.add_argument("--out", help="output directory (default out/test-<suite>)")
+    t.add_argument("--quiet", action="store_true", help="no progress lines")
+    w = _sub(sub, "sweep", "a Monte Carlo or grid sweep of a scenario: a results table, statistics and plots")
+    w.add_argument("sweep", help="a sweep TOML ([sweep], [[param]]; docs/ci.md)")
+    wg = w.add_mutually_exclusive_group()
+    wg.add_argument("--workers", type=int, help="local processes (default: the cores)")
+    wg.add_argument("--dask", metavar="ADDRESS", help="a Dask scheduler, e.g. tcp://HOST:8786 (pip install -e \".[dask]\")")
+    w.add_argument("--out", help="output directory (default out/sweep-<name>)")
+    w.add_argument("--resume", action="store_true", help="keep the samples already run with the same inputs")
+    w.add_argument("--quiet", action="store_true", help="no progress lines")
     pl = sub.add_parser("plot", help="write PNG figures of a run directory (needs matplotlib)")
     pl.add_argument("run_dir", help="a directory written by vtol-sitl run")
     return p
@@ -302,6 +326,75 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     return fly(opts)
 
 
+def _cmd_test(args: argparse.Namespace) -> int:
+    from .ci.suite import flakes, load_suite, run_suite, write_reports
+
+    suite = load_suite(args.suite)
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    if jobs < 1:
+        raise ConfigError("vtol-sitl test", "-j", f"an integer >= 1, got {jobs}")
+    if args.repeat is not None and args.repeat < 1:
+        raise ConfigError("vtol-sitl test", "--repeat", f"an integer >= 1, got {args.repeat}")
+    out = Path(args.out) if args.out else Path("out") / f"test-{Path(args.suite).stem}"
+    show = not args.quiet and status.interactive()
+
+    def progress(o, n, total, wall):
+        if args.quiet:
+            return
+        eta = wall / n * (total - n)
+        line = (f"[{n}/{total}] {o.case.name}" + (f" r{o.rep}" if o.case.repeat > 1 else "")
+                + f": {o.status} ({o.wall_s:.0f} s)" + (f" - {o.message[:100]}" if o.status != "passed" else "")
+                + (f"; ETA {eta:.0f} s" if n < total else ""))
+        if show or o.status != "passed":
+            print(line, file=sys.stderr, flush=True)
+    try:
+        results = run_suite(suite, out, jobs, args.repeat, args.case, progress)
+    except KeyboardInterrupt:
+        print("vtol-sitl: interrupted: the running cases were stopped (their logs and summaries written)",
+              file=sys.stderr)
+        return 130
+    write_reports(suite, results, out, Path(args.junit) if args.junit else None)
+    bad = [o for o in results if o.status not in ("passed", "skipped")]
+    fl = flakes(results)
+    print(f"{suite.name}: {len(results) - len(bad)} of {len(results)} passed"
+          + (f" ({sum(o.status == 'skipped' for o in results)} skipped)" if any(o.status == 'skipped' for o in results) else "")
+          + (f", flaky: {', '.join(fl)}" if fl else "") + f"; report {out / 'report.md'}, JUnit "
+          + str(Path(args.junit) if args.junit else out / "junit.xml"))
+    for o in bad:
+        print(f"  FAILED {o.case.name}" + (f" r{o.rep}" if o.case.repeat > 1 else "") + f" ({o.status}): "
+              + ("; ".join(o.failed) or o.message)[:300])
+    return 1 if bad else 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .ci.sweep import load_sweep, run_sweep, write_results
+
+    sw = load_sweep(args.sweep)
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    if workers < 1:
+        raise ConfigError("vtol-sitl sweep", "--workers", f"an integer >= 1, got {workers}")
+    out = Path(args.out) if args.out else Path("out") / f"sweep-{sw.name}"
+    show = not args.quiet and status.interactive()
+
+    def progress(row, n, total, wall):
+        if show or not row.get("ok"):
+            eta = wall / max(n, 1) * (total - n)
+            print(f"[{n}/{total}] sample {row['index']}: {'ok' if row.get('ok') else 'FAILED ' + row['message'][:80]}"
+                  + (f"; ETA {eta:.0f} s" if n < total else ""), file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    try:
+        rows = run_sweep(sw, out, workers, args.dask, args.resume, progress)
+    except KeyboardInterrupt:
+        print(f"vtol-sitl: interrupted: the samples done are in {out / 'samples'} (--resume goes on from them)",
+              file=sys.stderr)
+        return 130
+    write_results(sw, rows, out)
+    ok = sum(1 for r in rows if r.get("ok"))
+    print(f"{sw.name}: {ok} of {len(rows)} samples passed in {time.monotonic() - t0:.0f} s; {out / 'results.csv'}, "
+          f"{out / 'summary.md'}")
+    return 0 if ok == len(rows) else 1
+
+
 class _DeferInterrupt:
     """Ctrl-C while the big libraries load is held until they have: an interrupt in the middle of
     an import (numpy's C modules) surfaces as an ImportError with a 50-line traceback otherwise."""
@@ -352,6 +445,10 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_bridge(args)
         if args.cmd == "fly":
             return _cmd_fly(args)
+        if args.cmd == "test":
+            return _cmd_test(args)
+        if args.cmd == "sweep":
+            return _cmd_sweep(args)
         if args.cmd == "plot":
             from .plot import plot_run
             for path in plot_run(args.run_dir):

@@ -325,9 +325,9 @@ class Flight:
         self.thread.join(timeout=5.0)
 
 
-def _kill_group(proc: subprocess.Popen, grace_s: float) -> None:
-    """SIGTERM the process group of ``proc``, SIGKILL it after ``grace_s``."""
-    for sig, wait in ((signal.SIGTERM, grace_s), (signal.SIGKILL, 5.0)):
+def _kill_group(proc: subprocess.Popen, grace_s: float, first: int = signal.SIGTERM) -> None:
+    """``first`` (SIGTERM) to the process group of ``proc``, SIGKILL after ``grace_s``."""
+    for sig, wait in ((first, grace_s), (signal.SIGKILL, 5.0)):
         try:
             os.killpg(proc.pid, sig)
         except ProcessLookupError:

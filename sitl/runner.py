@@ -275,6 +275,38 @@ def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
 RUN_OUTPUTS = ("log.csv", "summary.json", "corridor.csv")
 
 
+def disturbances(sc: Scenario, vehicle: Vehicle, source) -> "WindField | None":
+    """The scenario's turbulence, gusts and shear as a :class:`sitl.disturbances.turbulence.WindField`
+    (None: a steady wind), seeded from the run's seed (its own stream: the sensors' noise is not
+    shifted by it).  A built-in controller keeps knowing the mean wind only (the trims are
+    air-relative: a controller that knew each gust would not be tested by it)."""
+    d = sc.disturbances
+    if not d.any:
+        return None
+    from .disturbances.turbulence import Gust, WindField
+    rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(7,)))
+    wf = WindField(mean_ned_m_s=sc.wind_ned_m_s, sigma_m_s=d.sigma_m_s, scale_m=d.scale_m, intensity=d.intensity,
+                   w20_m_s=d.w20_m_s, min_airspeed_m_s=d.min_airspeed_m_s, shear_alpha=d.shear_alpha,
+                   shear_ref_m=d.shear_ref_m, gusts=[Gust(*g) for g in d.gusts], rng=rng)
+    mean = np.array(sc.wind_ned_m_s, dtype=float)
+    for obj in (source, getattr(source, "ctrl", None)):
+        if obj is not None and isinstance(getattr(obj, "wind", None), np.ndarray):
+            obj.wind = mean.copy()
+    return wf
+
+
+def _disturbance_summary(sc: Scenario, wind) -> dict | None:
+    if wind is None:
+        return None
+    d = sc.disturbances
+    out: dict = {"gusts": len(d.gusts), "shear_alpha": d.shear_alpha}
+    if wind.turbulent:
+        sig, lm = wind.parameters(-sc.position_ned_m[2])
+        out.update({"intensity": d.intensity, "sigma_m_s_at_start": [round(v, 4) for v in sig],
+                    "scale_m_at_start": [round(v, 2) for v in lm], "min_airspeed_m_s": d.min_airspeed_m_s})
+    return out
+
+
 def clear_outputs(out: Path, extra: tuple[str, ...] = ()) -> None:
     """A run owns its directory: what an earlier run (or its plots) wrote there goes first, so
     nothing stale sits beside this run's files (other files are left alone)."""
@@ -310,10 +342,24 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
     per_log = sc.physics_rate_hz // sc.log_rate_hz
     chunk = per_log if source.period_steps is None else math.gcd(per_log, source.period_steps)
     extra = list(getattr(source, "log_columns", []))
+    wind = disturbances(sc, vehicle, source)
+    if wind is not None:            # the air changes at least every turbulence grid step
+        chunk = math.gcd(chunk, max(1, round(wind.grid_s * sc.physics_rate_hz)))
+    faults = None
+    if sc.faults or getattr(source, "accepts_faults", False):
+        from .disturbances.faults import FaultSchedule
+        faults = FaultSchedule(sc.faults, vehicle)
+        source.fault_schedule = faults          # a ground station's INJECT_FAILURE reaches the physics
     columns = (BASE_COLUMNS + [a.column for a in vehicle.actuators] + vehicle.rate_columns()
-               + [f"cmd_{a.name}" for a in vehicle.actuators] + extra)
-    row = (lambda t_s, x, u: log_row(vehicle, t_s, x, u) + source.log_values()) if extra else \
-        (lambda t_s, x, u: log_row(vehicle, t_s, x, u))
+               + [f"cmd_{a.name}" for a in vehicle.actuators] + extra
+               + (["wind_n_m_s", "wind_e_m_s", "wind_d_m_s"] if wind is not None else []))
+    if wind is None:
+        row = (lambda t_s, x, u: log_row(vehicle, t_s, x, u) + source.log_values()) if extra else \
+            (lambda t_s, x, u: log_row(vehicle, t_s, x, u))
+    else:
+        def row(t_s, x, u):
+            return log_row(vehicle, t_s, x, u) + (source.log_values() if extra else []) + wind.last.tolist()
+        env_wind = vehicle.params[0][S.ENV_WIND:S.ENV_WIND + 3]
     open_ended = sc.controller_kind == "external" or getattr(source, "open_ended", False)
     if warn is not None and not open_ended:         # an autopilot's run is as long as it flies
         rows = sc.duration_s * sc.log_rate_hz
@@ -322,6 +368,12 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
             rate = 60.0 * sc.log_rate_hz * 11.0 * len(columns) / 1e6
             warn(f"the log will grow to {mb / 1e3:.1f} GB ({rate:.1f} MB per simulated minute at log_rate_hz "
                  f"{sc.log_rate_hz}): lower log_rate_hz or duration_s if that is more than you need")
+    checks = None
+    if sc.checks:
+        import copy
+
+        from .ci.checks import CheckMonitor
+        checks = CheckMonitor(copy.deepcopy(list(sc.checks)), columns, sc.path)
     log = CsvLog(out / "log.csv", columns)
     pack = BatteryWatch(vehicle, warn)
     log_write = log.write
@@ -329,6 +381,8 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
     def write(r: list[float]) -> None:
         log_write(r)
         pack.update(r)
+        if checks is not None:
+            checks.update(r)
     bar = Progress(progress, sc.duration_s)
     t_wall0 = time.perf_counter()
     exit_code, message = 0, "completed"
@@ -343,7 +397,11 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
         xs_prev = x.tolist()        # the last finite state, as a list: cheaper than an array copy
         while clock.step_index < n_total:
             n = min(chunk, n_total - clock.step_index)
-            step(x, u, params, dt, n, clock.t_s)
+            if wind is not None:            # the air over this chunk, at its middle
+                wl = wind.last
+                env_wind[:] = wind.update(clock.t_s + 0.5 * n * dt, float(-x[2]),
+                                          math.sqrt((x[3] - wl[0]) ** 2 + (x[4] - wl[1]) ** 2 + (x[5] - wl[2]) ** 2))
+            step(x, u if faults is None else faults.apply(clock.t_s, u), params, dt, n, clock.t_s)
             xs = x.tolist()
             # NaN and inf propagate into the sum (a sum overflowing from finite states only costs
             # the full check); a third of the time of numpy's reductions on a short vector
@@ -413,8 +471,16 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
             "overall_real_time_factor": overall,
             "final": final,
             "actuator_units": {a.name: a.unit for a in vehicle.actuators},
+            "disturbances": _disturbance_summary(sc, wind),
+            "faults": faults.applied if faults is not None else [],
             "source": stats,
         }
+        if checks is not None:
+            summary["checks"] = checks.results()
+            missed = [f"{c['name']} ({c['value']}, limit {c['limit']})" for c in summary["checks"] if not c["ok"]]
+            if missed and exit_code == 0:
+                exit_code, message = 1, "checks not met: " + "; ".join(missed)
+                summary.update({"ok": False, "exit_code": exit_code, "message": message})
         if sc.controller_kind == "builtin":
             summary.update(_builtin_summary(sc, summary, x0_ne, final))
             if not summary["ok"] and exit_code == 0:

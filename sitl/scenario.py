@@ -55,6 +55,28 @@ class BuiltinConfig:
 
 
 @dataclass(frozen=True)
+class DisturbanceConfig:
+    """``[environment.turbulence]``, ``[[environment.gust]]`` and ``environment.shear_alpha``
+    (:mod:`sitl.disturbances.turbulence`)."""
+    intensity: str | None = None                    # "light", "moderate", "severe" (MIL-F-8785C W20)
+    w20_m_s: float | None = None                    # the wind at 20 ft instead of an intensity
+    sigma_m_s: tuple[float, float, float] | None = None     # explicit intensities (u, v, w)
+    scale_m: tuple[float, float, float] | None = None       # explicit scale lengths (u, v, w)
+    min_airspeed_m_s: float = 5.0
+    gusts: tuple[tuple[float, float, float, tuple[float, float, float]], ...] = ()
+    shear_alpha: float | None = None
+    shear_ref_m: float = 10.0
+
+    @property
+    def turbulent(self) -> bool:
+        return self.intensity is not None or self.w20_m_s is not None or self.sigma_m_s is not None
+
+    @property
+    def any(self) -> bool:
+        return self.turbulent or bool(self.gusts) or self.shear_alpha is not None
+
+
+@dataclass(frozen=True)
 class Criteria:
     """``[criteria]``: what ``ok`` in the summary requires besides a completed run."""
     max_altitude_error_m: float | None = None
@@ -91,11 +113,18 @@ class Scenario:
     external: ExternalConfig | None = None         # kind "external"
     builtin: BuiltinConfig | None = None           # kind "builtin"
     criteria: Criteria = field(default_factory=Criteria)
+    disturbances: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    faults: tuple = ()                             # sitl.disturbances.faults.Fault, by time
+    checks: tuple = ()                             # [[assert]]: sitl.ci.checks.Check (parsed)
 
 
 _TOP = {"vehicle", "duration_s", "physics_rate_hz", "log_rate_hz", "seed", "environment",
-        "initial", "controller", "criteria"}
-_ENV = {"gravity_m_s2", "air_density_kg_m3", "wind_ned_m_s", "home_alt_msl_m", "home_lat_deg", "home_lon_deg"}
+        "initial", "controller", "criteria", "faults", "assert"}
+_FAULT = {"t_s", "unit", "type", "instance", "thrust_fraction", "position", "resistance_factor"}
+_ENV = {"gravity_m_s2", "air_density_kg_m3", "wind_ned_m_s", "home_alt_msl_m", "home_lat_deg", "home_lon_deg",
+        "turbulence", "gust", "shear_alpha", "shear_ref_m"}
+_TURB = {"intensity", "w20_m_s", "sigma_m_s", "scale_m", "min_airspeed_m_s"}
+_GUST = {"t0_s", "amplitude_m_s", "half_length_s", "direction_ned"}
 _INIT = {"position_ned_m", "euler_deg", "quaternion_wxyz", "velocity_ned_m_s", "rates_frd_rad_s",
          "on_ground", "actuators", "from_trim"}
 _CTRL_OPEN = {"kind", "commands", "trim"}
@@ -285,7 +314,9 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
             raise ConfigError(path, f"${var}", f"a number in [{lo:g}, {hi:g}], got {from_env:g}")
         home[key] = env.number(key, default if from_env is None else from_env, lo, hi)
 
+    disturbances = _disturbances(env)
     return Scenario(
+        disturbances=disturbances, faults=_faults(r), checks=tuple(_checks(r)),
         path=str(path), vehicle=vehicle, duration_s=duration, physics_rate_hz=phys,
         log_rate_hz=log, seed=r.integer("seed", 0, 0),
         gravity_m_s2=env.number("gravity_m_s2", 9.80665, 0.0, 100.0),
@@ -332,6 +363,81 @@ def _builtin(ctrl: _Reader, init: _Reader, physics_rate_hz: int) -> BuiltinConfi
         altitude_m=_setpoint(ctrl, "altitude_m", 100.0, -500.0, 10000.0),
         heading_deg=_setpoint(ctrl, "heading_deg", 0.0, -3600.0, 3600.0),
         control_rate_hz=rate, from_trim=init.boolean("from_trim", True))
+
+
+def _checks(r: _Reader) -> list:
+    from .ci.checks import parse_checks
+    return parse_checks(r.t.get("assert"), r.path)
+
+
+def _faults(r: _Reader) -> tuple:
+    """``[[faults]]`` (:mod:`sitl.disturbances.faults`)."""
+    from .disturbances.faults import SENSOR_UNITS, TYPES, UNITS, Fault
+    raw = r.t.get("faults", [])
+    if not isinstance(raw, list) or not all(isinstance(f, dict) for f in raw):
+        raise r.err("faults", "an array of tables ([[faults]])")
+    out = []
+    for i, fr in enumerate(raw):
+        f = _Reader(r.path, fr, f"faults[{i}].")
+        f.check_keys(_FAULT)
+        unit = f.string("unit", None)
+        if unit in SENSOR_UNITS:
+            raise f.err("unit", f"a fault of the physics ({', '.join(UNITS)}): sensor faults ({unit}) are not "
+                                "modelled yet")
+        if unit not in UNITS:
+            raise f.err("unit", f"one of {', '.join(UNITS)}, got {unit!r}")
+        ftype = f.string("type", None)
+        if ftype not in TYPES[unit]:
+            raise f.err("type", f"for a {unit}: one of {', '.join(TYPES[unit])}, got {ftype!r}")
+        inst = f.string("instance", None)
+        if unit in ("motor", "servo") and inst is None:
+            raise f.err("instance", f"the {unit}'s actuator name")
+        frac = f.number("thrust_fraction", None, 0.0, 1.0)
+        rfac = f.number("resistance_factor", None, 0.0, 1000.0, strict_lo=True)
+        if ftype == "wrong" and unit == "motor" and frac is None:
+            raise f.err("thrust_fraction", "the degraded motor's thrust fraction, 0..1")
+        if ftype == "wrong" and unit == "battery" and rfac is None:
+            raise f.err("resistance_factor", "the sagging pack's internal resistance factor, > 0")
+        if ftype == "wrong" and unit == "servo" and "position" not in f.t:
+            raise f.err("position", "the jammed servo's normalised command")
+        out.append(Fault(f.number("t_s", 0.0, 0.0), unit, ftype, inst, frac, f.number("position", None),
+                         rfac))
+    return tuple(sorted(out, key=lambda x: x.t_s))
+
+
+def _disturbances(env: _Reader) -> DisturbanceConfig:
+    """``[environment.turbulence]``, ``[[environment.gust]]``, ``environment.shear_alpha``."""
+    t = env.sub("turbulence")
+    t.check_keys(_TURB)
+    given = [k for k in ("intensity", "w20_m_s", "sigma_m_s") if k in t.t]
+    if len(given) > 1:
+        raise t.err(given[1], f"one of intensity, w20_m_s or sigma_m_s, not {' and '.join(given)}")
+    intensity = t.string("intensity", None)
+    if intensity not in (None, "light", "moderate", "severe"):
+        raise t.err("intensity", f"\"light\", \"moderate\" or \"severe\", got {intensity!r}")
+    sigma = t.vector("sigma_m_s", None, 3)
+    if sigma is not None and min(sigma) < 0.0:
+        raise t.err("sigma_m_s", f"three intensities >= 0 m/s, got {list(sigma)}")
+    scale = t.vector("scale_m", None, 3)
+    if scale is not None and min(scale) <= 0.0:
+        raise t.err("scale_m", f"three scale lengths > 0 m, got {list(scale)}")
+    gusts_raw = env.t.get("gust", [])
+    if not isinstance(gusts_raw, list) or not all(isinstance(g, dict) for g in gusts_raw):
+        raise env.err("gust", "an array of tables ([[environment.gust]])")
+    gusts = []
+    for i, graw in enumerate(gusts_raw):
+        g = _Reader(env.path, graw, f"{env.prefix}gust[{i}].")
+        g.check_keys(_GUST)
+        d = g.vector("direction_ned", (0.0, 0.0, -1.0), 3)
+        if math.hypot(*d) == 0.0:
+            raise g.err("direction_ned", "a non-zero direction")
+        gusts.append((g.number("t0_s", 0.0, 0.0), g.number("amplitude_m_s", 0.0, -100.0, 100.0),
+                      g.number("half_length_s", 1.0, 0.0, 1000.0, strict_lo=True), d))
+    return DisturbanceConfig(
+        intensity=intensity, w20_m_s=t.number("w20_m_s", None, 0.0, 100.0), sigma_m_s=sigma, scale_m=scale,
+        min_airspeed_m_s=t.number("min_airspeed_m_s", 5.0, 0.0, 100.0, strict_lo=True), gusts=tuple(gusts),
+        shear_alpha=env.number("shear_alpha", None, 0.0, 1.0), shear_ref_m=env.number("shear_ref_m", 10.0, 0.0, 1000.0,
+                                                                                    strict_lo=True))
 
 
 def _env_number(path: Path, name: str) -> float | None:
@@ -383,6 +489,12 @@ def _external(ctrl: _Reader, physics_rate_hz: int) -> ExternalConfig:
 
 def check_against_vehicle(sc: Scenario, actuators) -> None:
     """Actuator names and command ranges, once the vehicle is known."""
+    from .disturbances.faults import check_fault
+    for i, f in enumerate(sc.faults):
+        why = check_fault(f, actuators, sc.path)
+        if why is not None:
+            key, _, expected = why.partition(": ")
+            raise ConfigError(sc.path, f"faults[{i}].{key}", expected)
     by_name = {a.name: a for a in actuators}
     names = ", ".join(by_name)
     for table, values in (("controller.commands", sc.commands), ("initial.actuators", sc.initial_actuators)):

@@ -468,3 +468,17 @@ def test_a_mission_with_a_timed_loiter_and_a_vtol_landing_ends_landed_on_its_poi
     run_until(lambda: not g.armed, 600.0)
     assert g.mission.finished and g.mission.reached == [0, 1, 2, 3]
     assert math.hypot(x[0] + 50.0, x[1] - 100.0) < 2.0 and g.landed == "ON_GROUND"
+
+
+def test_a_motor_failure_from_the_ground_station_reaches_the_fault_schedule(gcs):
+    from sitl.disturbances.faults import FaultSchedule
+    sched = FaultSchedule((), gcs.v)
+    gcs.ap.fault_schedule = sched
+    ack = gcs.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_TYPE_OFF, 2)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    u = sched.apply(1.0, np.ones(len(gcs.v.actuators)))
+    names = [a.name for a in gcs.v.actuators]
+    assert u[names.index("motor_right")] == 0.0 and u[names.index("motor_left")] == 1.0    # the 2nd motor
+    assert sched.applied == [{"t_s": 1.0, "fault": "motor motor_right off"}]
+    ack = gcs.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_TYPE_GARBAGE, 1)
+    assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED

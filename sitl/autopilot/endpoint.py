@@ -414,6 +414,21 @@ class CommandServer:
             self.ack(c, mavlink.MAV_RESULT_ACCEPTED,
                      "Airspeed sensor failure: invalid" if ftype else "Airspeed sensor restored")
             return
+        sched = getattr(self.ep.src, "fault_schedule", None)
+        if unit in (mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_UNIT_SYSTEM_SERVO) and sched is not None:
+            motor = unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR
+            kinds = {mavlink.FAILURE_TYPE_OK: "ok", mavlink.FAILURE_TYPE_OFF: "off"} if motor else \
+                {mavlink.FAILURE_TYPE_OK: "ok", mavlink.FAILURE_TYPE_STUCK: "stuck"}
+            acts = [a.name for a in self.ep.src.vehicle.actuators if (a.unit == "rad/s") == motor]
+            inst = int(_finite(c.params[2], 0))
+            if ftype in kinds and 0 <= inst <= len(acts):
+                from ..disturbances.faults import Fault
+                # PX4's convention: instance 0 is every motor (servo), k the k-th
+                for name in (acts if inst == 0 else [acts[inst - 1]]):
+                    sched.inject(Fault(self.ep.t, "motor" if motor else "servo", kinds[ftype], name))
+                self.ack(c, mavlink.MAV_RESULT_ACCEPTED, f"{'Motor' if motor else 'Servo'} failure: "
+                         f"{'all' if inst == 0 else acts[inst - 1]} {kinds[ftype]}")
+                return
         self.ack(c, mavlink.MAV_RESULT_UNSUPPORTED, f"Failure unit {unit} type {ftype} not supported")
 
     def apply(self, src, st: NavState) -> None:

@@ -69,6 +69,8 @@ class BuiltinAutopilot:
         self.u = self.u_idle.copy()
         self.on_ready = None            # called once the autopilot is ready to arm
         self.open_ended = endpoint is not None      # flown from outside: as long as it is flown
+        self.accepts_faults = True                  # the runner gives it its fault schedule
+        self.fault_schedule = None
 
     def _idle_commands(self) -> np.ndarray:
         """Motors stopped, servos at the hover trim (the tilt-wing's wing and canard up)."""

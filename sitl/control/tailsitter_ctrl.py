@@ -315,7 +315,7 @@ class TailsitterController:
       branch 0.  Back transition (a target <= ``v_lo`` while faster than ``v_lo``): level to
       ``v_back`` first (mode 3), then branch 1 (mode 2) down to hover at the points' path
       acceleration, never more than ``back_lead_m_s`` below the airspeed (so the reference
-      waits for a vehicle that decelerates late); then hover at 0 m/s;
+      waits for a vehicle that decelerates late), yet at least at 30 % of that acceleration; then hover at 0 m/s;
     * heading rate-limited to ``heading_rate_deg_s``; hovering in a wind over 1 m/s (``weathervane``)
       the heading turns the wing's face to the wind, nose or tail, whichever is nearer; attitude ``q_ref = q_z(psi) (x)
       q_y(theta(V_ref)) (x) q_x(phi)`` with the coordinated-turn bank ``phi = atan(V psi_dot/g)``
@@ -380,6 +380,7 @@ class TailsitterController:
         self.leash = leash_m
         self.switch = 0.5 * (self.v_lo + self.v_hi) if switch_m_s is None else float(switch_m_s)
         self.back_lead = back_lead_m_s
+        self.back_wait = 0.3            # the least share of a_back the reference keeps while it waits
         self.g = vehicle.gravity_m_s2
         self.bank_max = math.radians(bank_max_deg)
         self.bank_rate = math.radians(60.0)
@@ -451,7 +452,10 @@ class TailsitterController:
                 self.mode = 0
         elif self.mode == 2:     # back transit: at a_back, never more than back_lead below airspeed
             a = self.a_back[int(v / self.dv)] if v < self.v_max else self.a_back[-1]
-            v = max(v + a * dt, self.v_air - self.back_lead)
+            # waiting for a vehicle that decelerates late, but never stopping: gusts hold the
+            # airspeed up, and a reference that waited for it would wait for ever (seen: 55 s in
+            # light turbulence, the vehicle sinking on the transit branch)
+            v = max(v + a * dt, min(self.v_air - self.back_lead, v + self.back_wait * a * dt))
             v = min(v, self.v_back)
             if v <= 0.0:
                 v = 0.0

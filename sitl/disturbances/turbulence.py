@@ -1,0 +1,248 @@
+"""Dryden turbulence, discrete gusts and wind shear (inputs to the physics, outside the derivatives).
+
+Dryden spectra (MIL-F-8785C sec. 3.7.2; MIL-HDBK-1797 sec. 4.9), one-sided in the temporal
+frequency ``omega`` (rad/s) at airspeed ``V`` (the frozen field, Taylor's hypothesis)::
+
+    Phi_u(omega) = sigma_u^2 (2 L_u / (pi V)) / (1 + (L_u omega / V)^2)
+    Phi_v(omega) = sigma_v^2 (L_v / (pi V)) (1 + 3 (L_v omega / V)^2) / (1 + (L_v omega / V)^2)^2
+
+(``w`` as ``v`` with ``L_w``, ``sigma_w``); each integrates to its ``sigma^2`` over ``0..inf``.  The
+shaping filters are ``H_u = sigma_u sqrt(2 L_u / (pi V)) / (1 + tau s)`` and ``H_v = sigma_v
+sqrt(L_v / (pi V)) (1 + sqrt(3) tau s) / (1 + tau s)^2`` with ``tau = L / V``, driven by white noise
+of one-sided spectral density 1.  They are stepped on a fixed grid of ``grid_s`` (default 10 ms)
+with their exact discretisation (``u`` an AR(1); ``v``, ``w`` a two-state system, its transition
+matrix and noise covariance from Van Loan's matrix exponential) and started from their stationary
+distribution; between grid points the wind is interpolated linearly.  So the realisation depends
+on the seed and the airspeed history only, not on the physics rate.
+
+Low-altitude model (``h`` in feet above ground, at least 10 ft; MIL-F-8785C): ``L_w = h``,
+``L_u = L_v = h / (0.177 + 0.000823 h)^1.2``; ``sigma_w = 0.1 W20``, ``sigma_u = sigma_v = sigma_w /
+(0.177 + 0.000823 h)^0.4`` with ``W20`` the wind at 20 ft: light 15 kt, moderate 30 kt, severe 45 kt.
+Above 1000 ft the 1000 ft values are kept (the medium/high-altitude model is not needed below
+300 m, where these vehicles fly).  The components are along the mean wind (``u``), across it
+(``v``) and vertical (``w``, positive down), rotated into NED.
+
+Airspeed floor: ``V`` in the filters is at least ``min_airspeed_m_s`` (default 5 m/s): in hover the
+frozen-field assumption fails (the vehicle does not move through the field) and ``L / V`` would
+grow without bound.
+
+Discrete gust (MIL-F-8785C 3.7.3): ``v = A / 2 (1 - cos(pi (t - t0) / T))`` for ``0 <= t - t0 <= 2 T``
+(``T`` the half length in seconds), along a given NED direction.  Wind shear: the mean wind times
+``(h / h_ref)^alpha`` (the power law, ``alpha`` 1/7 over open ground), 0 at the ground.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FT = 0.3048
+KT = 0.514444
+W20_M_S = {"light": 15.0 * KT, "moderate": 30.0 * KT, "severe": 45.0 * KT}
+
+
+def low_altitude_model(h_m: float, w20_m_s: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """MIL-F-8785C low-altitude Dryden ``(sigma_u, sigma_v, sigma_w)`` m/s and ``(L_u, L_v, L_w)`` m at
+    height ``h_m`` (clamped to 10..1000 ft) for the wind ``w20_m_s`` at 20 ft."""
+    h = min(max(h_m / FT, 10.0), 1000.0)
+    k = 0.177 + 0.000823 * h
+    lw = h * FT
+    lu = h / k ** 1.2 * FT
+    sw = 0.1 * w20_m_s
+    su = sw / k ** 0.4
+    return (su, su, sw), (lu, lu, lw)
+
+
+def _van_loan(a: np.ndarray, g: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretisation of ``z' = A z + G n`` with white ``n`` of delta strength 1: ``(Ad, Qd)``."""
+    from scipy.linalg import expm
+    n = a.shape[0]
+    m = np.zeros((2 * n, 2 * n))
+    m[:n, :n] = -a
+    m[:n, n:] = g @ g.T
+    m[n:, n:] = a.T
+    e = expm(m * dt)
+    ad = e[n:, n:].T
+    qd = ad @ e[:n, n:]
+    return ad, 0.5 * (qd + qd.T)
+
+
+class _Filter:
+    """One Dryden component on the grid: ``order`` 1 (``u``) or 2 (``v``, ``w``), gain and time
+    constant from ``(sigma, L, V)``; coefficients on a 2 % grid of airspeeds."""
+
+    def __init__(self, order: int, sigma: float, length_m: float, grid_s: float):
+        self.order, self.sigma, self.L, self.dt = order, sigma, length_m, grid_s
+        self.z = [0.0] * order
+        self._key = None
+        self._cache: dict[int, tuple] = {}
+
+    def _matrices(self, v: float):
+        """The discretisation at airspeed ``v``, on a 2 % grid of airspeeds (``V = exp(k / 50)``),
+        each computed once: a realisation is a function of the grid points the airspeed visits."""
+        key = round(math.log(v) * 50.0)
+        if key == self._key:
+            return
+        self._key = key
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._cache[key] = self._compute(math.exp(key / 50.0))
+        self.c, self.ad, self.lq, self.p_stat, self._ad, self._lq = hit
+
+    def _compute(self, v: float):
+        tau = self.L / v
+        # one-sided unit spectral density in rad/s = a two-sided density of 1/2: delta strength pi
+        if self.order == 1:
+            k = self.sigma * math.sqrt(2.0 * self.L / (math.pi * v))
+            a = np.array([[-1.0 / tau]])
+            g = np.array([[k / tau * math.sqrt(math.pi)]])
+            c = [1.0]
+        else:
+            k = self.sigma * math.sqrt(self.L / (math.pi * v))
+            a = np.array([[0.0, 1.0], [-1.0 / tau ** 2, -2.0 / tau]])
+            g = np.array([[0.0], [math.sqrt(math.pi) / tau ** 2]])
+            c = [k, k * math.sqrt(3.0) * tau]
+        from scipy.linalg import solve_continuous_lyapunov
+        ad, qd = _van_loan(a, g, self.dt)
+        lq = np.linalg.cholesky(qd + 1e-300 * np.eye(self.order))
+        p_stat = solve_continuous_lyapunov(a, -(g @ g.T))
+        return c, ad, lq, p_stat, ad.ravel().tolist(), lq.ravel().tolist()
+
+    def start(self, v: float, rng: np.random.Generator) -> float:
+        self._matrices(v)
+        self.z = (np.linalg.cholesky(self.p_stat + 1e-300 * np.eye(self.order)) @ rng.standard_normal(self.order)).tolist()
+        return self.output()
+
+    def output(self) -> float:
+        c, z = self.c, self.z
+        return c[0] * z[0] if self.order == 1 else c[0] * z[0] + c[1] * z[1]
+
+    def step(self, v: float, e0: float, e1: float = 0.0) -> float:
+        """One grid step with the standard normal draws ``e0`` (and ``e1``), plain floats."""
+        self._matrices(v)
+        z = self.z
+        if self.order == 1:
+            z[0] = self._ad[0] * z[0] + self._lq[0] * e0
+        else:
+            a, q = self._ad, self._lq
+            z0 = a[0] * z[0] + a[1] * z[1] + q[0] * e0
+            z1 = a[2] * z[0] + a[3] * z[1] + q[2] * e0 + q[3] * e1
+            z[0], z[1] = z0, z1
+        return self.output()
+
+
+@dataclass
+class Gust:
+    """A discrete 1-cos gust: ``amplitude_m_s`` along ``direction_ned`` (normalised), from ``t0_s``,
+    rising over ``half_length_s`` and falling over the same."""
+    t0_s: float
+    amplitude_m_s: float
+    half_length_s: float
+    direction_ned: tuple[float, float, float] = (0.0, 0.0, -1.0)
+
+    def at(self, t_s: float) -> np.ndarray:
+        tt = t_s - self.t0_s
+        if tt < 0.0 or tt > 2.0 * self.half_length_s:
+            return np.zeros(3)
+        d = np.asarray(self.direction_ned, dtype=float)
+        d = d / np.linalg.norm(d)
+        return 0.5 * self.amplitude_m_s * (1.0 - math.cos(math.pi * tt / self.half_length_s)) * d
+
+
+@dataclass
+class WindField:
+    """The air's velocity (NED, m/s) at a time, a height and an airspeed: the mean wind (with the
+    shear profile if ``shear_alpha`` is set), Dryden turbulence (if ``sigma`` is set) and gusts.
+
+    ``update(t_s, h_m, airspeed_m_s)`` advances the turbulence grid to ``t_s`` (the runner calls it
+    before every physics chunk, times increasing) and returns the wind for the chunk."""
+    mean_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sigma_m_s: tuple[float, float, float] | None = None
+    scale_m: tuple[float, float, float] | None = None
+    intensity: str | None = None            # light / moderate / severe: sigma and L from the height
+    w20_m_s: float | None = None
+    min_airspeed_m_s: float = 5.0
+    grid_s: float = 0.01
+    shear_alpha: float | None = None
+    shear_ref_m: float = 10.0
+    gusts: list[Gust] = field(default_factory=list)
+    rng: np.random.Generator | None = None
+
+    def __post_init__(self):
+        self.mean = np.asarray(self.mean_ned_m_s, dtype=float)
+        self.turbulent = self.sigma_m_s is not None or self.intensity is not None or self.w20_m_s is not None
+        if self.turbulent and self.rng is None:
+            raise ValueError("turbulence needs the run's random generator")
+        wn, we = self.mean[0], self.mean[1]
+        psi = math.atan2(we, wn) if math.hypot(wn, we) > 1e-9 else 0.0
+        c, s = math.cos(psi), math.sin(psi)
+        self._cs = (c, s)               # (along, across, down) -> NED: a turn by the mean wind's direction
+        self._filters: list[_Filter] | None = None
+        self._t_grid = 0.0
+        self._prev = [0.0, 0.0, 0.0]
+        self._next = [0.0, 0.0, 0.0]
+        self.last = self.mean.copy()
+
+    def parameters(self, h_m: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """``(sigma, L)`` of the turbulence at height ``h_m``: given, or the low-altitude model's."""
+        if self.sigma_m_s is not None:
+            sig = tuple(self.sigma_m_s)
+            _, lm = low_altitude_model(h_m, 1.0)
+            return sig, tuple(self.scale_m) if self.scale_m is not None else lm
+        w20 = self.w20_m_s if self.w20_m_s is not None else W20_M_S[self.intensity or "light"]
+        sig, lm = low_altitude_model(h_m, w20)
+        return sig, tuple(self.scale_m) if self.scale_m is not None else lm
+
+    def _draw(self) -> list[float]:
+        """Five standard normal draws for one grid step (u: 1, v: 2, w: 2), in that order."""
+        return self.rng.standard_normal(5).tolist()
+
+    def _grid_step(self, v: float) -> list[float]:
+        e = self._draw()
+        fu, fv, fw = self._filters
+        return [fu.step(v, e[0]), fv.step(v, e[1], e[2]), fw.step(v, e[3], e[4])]
+
+    def _start(self, h_m: float, v: float) -> None:
+        sig, lm = self.parameters(h_m)
+        self._filters = [_Filter(1, sig[0], lm[0], self.grid_s), _Filter(2, sig[1], lm[1], self.grid_s),
+                         _Filter(2, sig[2], lm[2], self.grid_s)]
+        self._prev = [f.start(v, self.rng) for f in self._filters]
+        self._next = self._grid_step(v)
+
+    def turbulence(self, t_s: float, h_m: float, airspeed_m_s: float) -> list[float]:
+        """The turbulence (along, across, down) at ``t_s``, advancing the grid as needed."""
+        v = max(airspeed_m_s, self.min_airspeed_m_s)
+        if self._filters is None:
+            self._start(h_m, v)
+        while t_s > self._t_grid + self.grid_s:
+            self._t_grid += self.grid_s
+            self._prev = self._next
+            self._next = self._grid_step(v)
+        a = (t_s - self._t_grid) / self.grid_s
+        p, n = self._prev, self._next
+        return [p[0] + a * (n[0] - p[0]), p[1] + a * (n[1] - p[1]), p[2] + a * (n[2] - p[2])]
+
+    def mean_at(self, h_m: float) -> np.ndarray:
+        if self.shear_alpha is None:
+            return self.mean
+        if h_m <= 0.0:
+            return np.zeros(3)
+        return self.mean * (h_m / self.shear_ref_m) ** self.shear_alpha
+
+    def update(self, t_s: float, h_m: float, airspeed_m_s: float) -> np.ndarray:
+        w = self.mean_at(h_m).copy()
+        if self.turbulent:
+            tu, tv, tw = self.turbulence(t_s, h_m, airspeed_m_s)
+            c, s = self._cs
+            w[0] += c * tu - s * tv
+            w[1] += s * tu + c * tv
+            w[2] += tw
+        for g in self.gusts:
+            w += g.at(t_s)
+        self.last = w
+        return w
+
+    @property
+    def steady(self) -> bool:
+        return not self.turbulent and not self.gusts and self.shear_alpha is None

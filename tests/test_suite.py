@@ -1,0 +1,129 @@
+"""``vtol-sitl test``: a suite's cases run in parallel with their limits; the JUnit XML has the
+structure JUnit reporters read (Jenkins xunit's ``junit-10.xsd``: testsuites > testsuite with
+name/tests/failures/errors > properties/testcase; testcase with a name and at most failure /
+error / skipped / system-out), a failed check is the failure's message, a case past its wall-time
+limit is stopped (its log and summary written) and reported as a timeout, exit code 1."""
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from lxml import etree
+
+from sitl.ci.suite import load_suite
+from vehicle_models import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = ROOT / "missions"
+TIME = re.compile(r"^(([0-9]{0,3},)*[0-9]{3}|[0-9]{0,3})*(\.[0-9]*)?$")     # junit-10.xsd's SUREFIRE_TIME
+
+
+def _suite(tmp_path: Path) -> Path:
+    f = tmp_path / "suite.toml"
+    f.write_text(f'''
+[suite]
+name = "t"
+[[case]]
+name = "hover"
+scenario = "{MISSIONS / 'tailsitter_hover.toml'}"
+repeat = 2
+[[case]]
+name = "hover_lower"
+scenario = "{MISSIONS / 'tailsitter_hover.toml'}"
+[case.set]
+"initial.position_ned_m" = [0.0, 0.0, -50.0]
+[[case]]
+name = "too_long"
+scenario = "{MISSIONS / 'tiltwing_transition_0_30.toml'}"
+timeout_s = 6
+[case.set]
+duration_s = 100000.0
+''')
+    return f
+
+
+def _check_junit(path: Path) -> etree._Element:
+    root = etree.parse(str(path)).getroot()
+    assert root.tag == "testsuites"
+    for ts in root:
+        assert ts.tag == "testsuite"
+        for a in ("name", "tests", "failures", "errors"):
+            assert a in ts.attrib, a
+        assert TIME.match(ts.get("time"))
+        assert int(ts.get("tests")) == len(ts.findall("testcase"))
+        for child in ts:
+            assert child.tag in ("testsuite", "properties", "testcase", "system-out", "system-err")
+            if child.tag == "properties":
+                assert all(p.tag == "property" and {"name", "value"} <= set(p.attrib) for p in child)
+            if child.tag == "testcase":
+                assert "name" in child.attrib and TIME.match(child.get("time"))
+                assert all(c.tag in ("skipped", "error", "failure", "system-out", "system-err") for c in child)
+    return root
+
+
+def test_a_suite_reports_passes_failures_and_timeouts_as_junit(tmp_path):
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "test", str(_suite(tmp_path)), "-j", "2", "--out", str(out),
+                        "--junit", str(tmp_path / "j" / "junit.xml")], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "Traceback" not in p.stderr
+    root = _check_junit(tmp_path / "j" / "junit.xml")
+    suites = {ts.get("name"): ts for ts in root}
+    assert set(suites) == {"t.hover", "t.hover_lower", "t.too_long"}
+    assert len(suites["t.hover"].findall("testcase")) == 2 and suites["t.hover"].get("failures") == "0"
+    fail = suites["t.hover_lower"].find("testcase/failure")
+    assert fail is not None and "height in 99.9..100.1 m" in fail.get("message")
+    props = {q.get("name"): json.loads(q.get("value")) for q in suites["t.hover_lower"].find("properties")}
+    assert props["height in 99.9..100.1 m"] == [50.0, 50.0]
+    tout = suites["t.too_long"].find("testcase/failure")
+    assert tout is not None and tout.get("type") == "timeout"
+    # the stopped case wrote its log and summary (SIGINT: interrupted, exit 130)
+    s = json.loads((out / "too_long" / "summary.json").read_text())
+    assert s["exit_code"] == 130 and (out / "too_long" / "log.csv").stat().st_size > 0
+    report = (out / "report.md").read_text()
+    assert "| hover | 2 | 2 | 0 | 0 | 0 |" in report and "| too_long | 1 | 0 | 0 | 1 |" in report
+    assert "2 of 4 passed" in p.stdout
+
+
+def test_case_selection_and_repeat(tmp_path):
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "test", str(_suite(tmp_path)), "--case", "hover",
+                        "--repeat", "3", "--out", str(out), "--quiet"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    res = json.loads((out / "results.json").read_text())
+    assert [(r["case"], r["repeat"], r["status"]) for r in res] == [("hover", k, "passed") for k in (1, 2, 3)]
+
+
+@pytest.mark.parametrize("text,key", [
+    ('[[case]]\nname = "a b"\nscenario = "x.toml"\n', "case[0].name"),
+    ('[[case]]\nname = "a"\n', "case[0].scenario"),
+    (f'[[case]]\nname = "a"\nscenario = "{MISSIONS / "tailsitter_hover.toml"}"\nrepeat = 0\n', "case[0].repeat"),
+    (f'[[case]]\nname = "a"\nmission = "{MISSIONS / "vtol_mission.plan"}"\nautopilot = "ardupilot"\n',
+     "case[0].autopilot"),
+    ('[suite]\nnope = 1\n[[case]]\nname = "a"\nscenario = "x"\n', "suite.nope"),
+])
+def test_a_bad_suite_names_the_key(tmp_path, text, key):
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_suite(f)
+    assert e.value.key == key
+
+
+def test_the_shipped_suite_covers_every_shipped_mission():
+    suite = load_suite(MISSIONS / "suite.toml")
+    files = {c.file.name for c in suite.cases}
+    shipped = {p.name for p in MISSIONS.iterdir() if p.suffix in (".toml", ".py", ".plan")}
+    # the suite itself, the sweeps, and a PX4-by-hand run
+    assert {f for f in shipped - files if not f.startswith("sweep_")} == {"suite.toml", "px4_tailsitter_lockstep.toml"}
+    for script in ("vtol_takeoff_transition_rtl.py", "vtol_mission.plan", "vtol_figure_eight.py",
+                   "vtol_airspeed_failure.py", "vtol_waypoints_rtl.py"):
+        for vehicle in ("tailsitter", "tiltwing"):
+            assert any(c.file.name == script and c.vehicle == vehicle and c.autopilot == "builtin"
+                       for c in suite.cases), (script, vehicle)

@@ -1,0 +1,102 @@
+"""``vtol-sitl sweep``: the samples are a function of the file (derived seeds, draws within their
+distributions, grids multiplied), any sample re-run alone gives its log byte for byte, ``--resume``
+keeps what was done, and the same sweep on a Dask LocalCluster gives the same table."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl.ci.sweep import load_sweep, run_sweep, samples, write_results
+from sitl.runner import run_scenario
+from sitl.scenario import load_scenario
+from vehicle_models import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+HOVER = ROOT / "missions" / "tailsitter_hover.toml"
+
+
+def _sweep(tmp_path: Path, n: int = 4, extra: str = "") -> Path:
+    f = tmp_path / "sweep.toml"
+    f.write_text(f'''
+[sweep]
+name = "hover_wind"
+scenario = "{HOVER}"
+samples = {n}
+seed = 7
+[[param]]
+key = "initial.position_ned_m"
+dist = "uniform"
+low = [-10.0, -10.0, -150.0]
+high = [10.0, 10.0, -50.0]
+[[param]]
+key = "duration_s"
+dist = "choice"
+values = [2.0, 3.0]
+{extra}''')
+    return f
+
+
+def test_samples_are_the_files_with_derived_seeds_and_draws_in_range(tmp_path):
+    sw = load_sweep(_sweep(tmp_path, 50, '[[param]]\nkey = "seed_unused.x"\ndist = "grid"\nvalues = [1, 2]\n'))
+    a, b = samples(sw), samples(sw)
+    assert a == b and len(a) == 100                              # 50 samples x a 2-value grid
+    assert len({s["seed"] for s in a}) == 100
+    for s in a:
+        w = s["inputs"]["initial.position_ned_m"]
+        assert -10.0 <= w[0] <= 10.0 and -10.0 <= w[1] <= 10.0 and -150.0 <= w[2] <= -50.0
+        assert s["inputs"]["duration_s"] in (2.0, 3.0)
+    assert [s["inputs"]["seed_unused.x"] for s in a] == [1] * 50 + [2] * 50
+    assert len({s["inputs"]["duration_s"] for s in a}) == 2
+
+
+def test_a_sweep_on_two_workers_a_sample_alone_and_resume(tmp_path):
+    f = _sweep(tmp_path)
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "sweep", str(f), "--workers", "2", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 1, p.stderr              # the hover's 99.9..100.1 m band: other heights fail it
+    assert "Traceback" not in p.stderr
+    lines = (out / "results.csv").read_text().splitlines()
+    assert len(lines) == 5 and lines[0].startswith("index,seed,")
+    assert (out / "summary.md").read_text().startswith("# hover_wind:")
+    # sample 2 re-run alone, as its row says: the same log, byte for byte
+    s = samples(load_sweep(f))[2]
+    sc = load_scenario(HOVER, {**s["inputs"], "seed": s["seed"]})
+    run_scenario(sc, tmp_path / "alone")
+    assert (tmp_path / "alone" / "log.csv").read_bytes() == (out / "samples" / "0002" / "log.csv").read_bytes()
+    # resume: nothing run again
+    before = (out / "samples" / "0001" / "log.csv").stat().st_mtime_ns
+    rows = run_sweep(load_sweep(f), out, workers=1, resume=True)
+    assert all(r.get("resumed") for r in rows) and len(rows) == 4
+    assert (out / "samples" / "0001" / "log.csv").stat().st_mtime_ns == before
+
+
+def test_the_same_sweep_on_a_dask_local_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    f = _sweep(tmp_path, 3)
+    local = run_sweep(load_sweep(f), tmp_path / "local", workers=1)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  host="127.0.0.1") as cluster:
+        remote = run_sweep(load_sweep(f), tmp_path / "dask", dask=cluster.scheduler_address)
+    keep = ("index", "seed", "ok", "message", "min_altitude_m")
+    assert [{k: r.get(k) for k in keep} for r in remote] == [{k: r.get(k) for k in keep} for r in local]
+    write_results(load_sweep(f), remote, tmp_path / "dask")
+    assert (tmp_path / "dask" / "results.csv").is_file()
+
+
+@pytest.mark.parametrize("param,key", [
+    ('[[param]]\nkey = "x"\ndist = "beta"\n', "param[0].dist"),
+    ('[[param]]\nkey = "x"\ndist = "uniform"\nlow = 1\n', "param[0].high"),
+    ('[[param]]\nkey = "x"\ndist = "uniform"\nlow = [1, 2]\nhigh = 3\n', "param[0].high"),
+    ('[[param]]\nkey = "x"\ndist = "choice"\nvalues = []\n', "param[0].values"),
+])
+def test_a_bad_parameter_is_named(tmp_path, param, key):
+    f = tmp_path / "s.toml"
+    f.write_text(f'[sweep]\nscenario = "{HOVER}"\n{param}')
+    with pytest.raises(ConfigError) as e:
+        load_sweep(f)
+    assert e.value.key == key

@@ -1,0 +1,162 @@
+"""Dryden turbulence, gusts and shear (sitl.disturbances.turbulence) against their closed forms:
+variance sigma^2, the Dryden spectra (Welch, band-averaged), the exponential autocorrelation of the
+longitudinal component, MIL-F-8785C's low-altitude scales; and in the runner, the same realisation
+and the same spectrum at 500 Hz and 1 kHz physics."""
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.signal import welch
+
+from sitl.disturbances.turbulence import FT, KT, Gust, WindField, low_altitude_model
+from sitl.runner import run_scenario
+from sitl.scenario import parse_scenario
+from vehicle_models import ConfigError
+
+V = 20.0
+SIGMA = (2.0, 1.5, 1.0)
+SCALE = (20.0, 20.0, 10.0)           # short scales: many correlation times in a short series
+GRID = 0.01
+
+
+def _series(seed: int = 3, n: int = 200_000, v: float = V):
+    wf = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(seed), grid_s=GRID)
+    return np.array([wf.update(k * GRID, 50.0, v) for k in range(n)])
+
+
+@pytest.fixture(scope="module")
+def series():
+    return _series()
+
+
+def phi_u(om, sigma, L, v):
+    return sigma ** 2 * 2.0 * L / (math.pi * v) / (1.0 + (L * om / v) ** 2)
+
+
+def phi_v(om, sigma, L, v):
+    x = L * om / v
+    return sigma ** 2 * L / (math.pi * v) * (1.0 + 3.0 * x * x) / (1.0 + x * x) ** 2
+
+
+def test_variances_are_sigma_squared(series):
+    std = series.std(axis=0)
+    for k in range(3):
+        assert std[k] == pytest.approx(SIGMA[k], rel=0.06), k
+    assert np.abs(series.mean(axis=0)).max() < 0.15
+
+
+def test_spectra_are_drydens(series):
+    for k, phi in ((0, phi_u), (1, phi_v), (2, phi_v)):
+        f, p = welch(series[:, k], fs=1.0 / GRID, nperseg=4096)
+        om = 2.0 * math.pi * f
+        est = p / (2.0 * math.pi)                   # Welch: one-sided per Hz; Dryden: one-sided per rad/s
+        ana = phi(om, SIGMA[k], SCALE[k], V)
+        for f0, f1 in ((0.05, 0.3), (0.3, 1.0), (1.0, 4.0)):
+            band = (f >= f0) & (f < f1)
+            assert est[band].mean() == pytest.approx(ana[band].mean(), rel=0.15), (k, f0)
+
+
+def test_longitudinal_autocorrelation_is_exponential(series):
+    u = series[:, 0] - series[:, 0].mean()
+    lag = round(SCALE[0] / V / GRID)                 # one correlation time, L / V
+    r = np.dot(u[:-lag], u[lag:]) / np.dot(u, u)
+    assert r == pytest.approx(math.exp(-1.0), abs=0.05)
+    r2 = np.dot(u[:-2 * lag], u[2 * lag:]) / np.dot(u, u)
+    assert r2 == pytest.approx(math.exp(-2.0), abs=0.05)
+
+
+def test_the_realisation_is_the_seeds_and_not_the_query_rate():
+    a = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(5))
+    b = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(5))
+    c = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(6))
+    wa = {round(k * 0.004, 6): a.update(k * 0.004, 50.0, V).copy() for k in range(2500)}     # 1 kHz physics, 4-step chunks
+    wb = {round(k * 0.002, 6): b.update(k * 0.002, 50.0, V).copy() for k in range(5000)}     # 500 Hz, 1-step chunks
+    common = [t for t in wa if t in wb]
+    assert len(common) == 2500
+    assert max(np.abs(wa[t] - wb[t]).max() for t in common) < 1e-12
+    wc = [c.update(t, 50.0, V) for t in sorted(common)]
+    assert np.abs(np.array(wc) - np.array([wa[t] for t in sorted(common)])).max() > 0.1
+
+
+def test_low_altitude_scales_and_intensities_are_mil_f_8785c():
+    (su, sv, sw), (lu, lv, lw) = low_altitude_model(100.0 * FT, 30.0 * KT)
+    k = 0.177 + 0.000823 * 100.0
+    assert lw == pytest.approx(100.0 * FT) and lu == lv == pytest.approx(100.0 / k ** 1.2 * FT)
+    assert sw == pytest.approx(0.1 * 30.0 * KT) and su == sv == pytest.approx(sw / k ** 0.4)
+    assert low_altitude_model(1.0, 1.0)[1][2] == pytest.approx(10.0 * FT)      # at least 10 ft
+    assert low_altitude_model(2000.0, 1.0) == low_altitude_model(1000.0 * FT, 1.0)
+
+
+def test_hover_uses_the_airspeed_floor():
+    slow = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(1), min_airspeed_m_s=5.0)
+    floor = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(1), min_airspeed_m_s=5.0)
+    a = [slow.update(k * GRID, 50.0, 0.0) for k in range(500)]
+    b = [floor.update(k * GRID, 50.0, 5.0) for k in range(500)]
+    assert np.array_equal(np.array(a), np.array(b))
+
+
+def test_gust_and_shear_closed_forms():
+    g = Gust(t0_s=2.0, amplitude_m_s=6.0, half_length_s=1.5, direction_ned=(0.0, 0.0, -2.0))
+    assert np.allclose(g.at(1.99), 0.0) and np.allclose(g.at(5.01), 0.0)
+    assert np.allclose(g.at(3.5), [0.0, 0.0, -6.0])
+    assert np.allclose(g.at(2.75), [0.0, 0.0, -3.0])
+    wf = WindField(mean_ned_m_s=(8.0, 0.0, 0.0), shear_alpha=1.0 / 7.0, shear_ref_m=10.0)
+    assert wf.update(0.0, 10.0, 0.0)[0] == pytest.approx(8.0)
+    assert wf.update(0.0, 80.0, 0.0)[0] == pytest.approx(8.0 * 8.0 ** (1.0 / 7.0))
+    assert wf.update(0.0, 0.0, 0.0)[0] == 0.0
+
+
+def _drift(rate: int, out) -> np.ndarray:
+    # a vehicle with no gravity and no thrust drifts with the air; the floor holds V at 20 m/s
+    sc = parse_scenario({
+        "vehicle": "tailsitter", "duration_s": 300.0, "physics_rate_hz": rate, "log_rate_hz": 50, "seed": 4,
+        "environment": {"gravity_m_s2": 0.0, "turbulence": {"sigma_m_s": list(SIGMA), "scale_m": list(SCALE),
+                                                             "min_airspeed_m_s": V}},
+        "initial": {"position_ned_m": [0.0, 0.0, -50.0]},
+        "controller": {"kind": "open_loop"}}, out / "s.toml")
+    res = run_scenario(sc, out)
+    assert res.exit_code == 0, res.message
+    with open(out / "log.csv") as f:
+        rows = list(csv.DictReader(f))
+    return np.array([[float(r["wind_n_m_s"]), float(r["wind_e_m_s"]), float(r["wind_d_m_s"])] for r in rows])
+
+
+def test_in_the_runner_the_same_turbulence_at_500_hz_and_1_khz(tmp_path):
+    w1 = _drift(1000, tmp_path / "a")
+    w2 = _drift(500, tmp_path / "b")
+    assert w1.shape == w2.shape
+    assert np.abs(w1 - w2).max() < 0.05              # the same realisation (airspeeds within a 2 % cell)
+    for w in (w1, w2):
+        f, p = welch(w[:, 2], fs=50.0, nperseg=2048)
+        band = (f >= 0.3) & (f < 2.0)
+        ana = phi_v(2.0 * math.pi * f, SIGMA[2], SCALE[2], V)
+        assert (p / (2.0 * math.pi))[band].mean() == pytest.approx(ana[band].mean(), rel=0.2)
+        assert w.std(axis=0)[0] == pytest.approx(SIGMA[0], rel=0.15)
+
+
+def test_turbulence_keys_are_checked():
+    base = {"vehicle": "tailsitter", "controller": {"kind": "open_loop"}}
+    for env, key in (({"turbulence": {"intensity": "strong"}}, "environment.turbulence.intensity"),
+                     ({"turbulence": {"intensity": "light", "sigma_m_s": [1, 1, 1]}}, "environment.turbulence.sigma_m_s"),
+                     ({"turbulence": {"scale_m": [1, 0, 1]}}, "environment.turbulence.scale_m"),
+                     ({"gust": [{"half_length_s": 0}]}, "environment.gust[0].half_length_s")):
+        with pytest.raises(ConfigError) as e:
+            parse_scenario(dict(base, environment=env), "x.toml")
+        assert e.value.key == key
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_tailsitter_hover_forward_hover_in_moderate_turbulence_meets_its_criteria(tmp_path, seed):
+    """Issue 12's case in MIL-F-8785C moderate turbulence: the back transition's reference no longer
+    waits for ever on an airspeed that gusts hold up (light turbulence, seed 2: 19 m lost before)."""
+    from sitl.scenario import load_scenario
+    root = Path(__file__).resolve().parents[1]
+    sc = load_scenario(root / "missions" / "tailsitter_hover_forward_hover.toml",
+                       {"seed": seed, "environment.turbulence": {"intensity": "moderate"}})
+    res = run_scenario(sc, tmp_path)
+    assert res.exit_code == 0, res.message
+    assert res.summary["source"]["altitude_lost_m"] <= 5.0
