@@ -153,10 +153,7 @@ def _inputs_hash(s: dict) -> str:
     return hashlib.sha256(json.dumps([s["seed"], s["inputs"]], sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _worker_init() -> None:
-    # one thread per worker: the pool is the parallelism
-    for k in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[k] = "1"
+THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def run_sample(scenario: str, sample: dict, out_dir: str) -> dict:
@@ -234,10 +231,24 @@ def run_sweep(sw: Sweep, out: Path, workers: int | None = None, dask: str | None
         for s in todo:
             note(run_sample(str(sw.scenario), s, str(out)))
     else:
-        with ProcessPoolExecutor(workers, initializer=_worker_init) as ex:
-            futs = [ex.submit(run_sample, str(sw.scenario), s, str(out)) for s in todo]
-            for f in as_completed(futs):
-                note(f.result())
+        # fresh interpreters, one BLAS/numba thread each: a forked child of a parent whose BLAS
+        # has started its threads keeps them (2 workers x 2 threads on 2 cores: measured 1.03x)
+        # (the variables are read when a worker starts, at a submit: set for the pool's lifetime;
+        # OpenBLAS's idle threads spin: 1.5 s of wall time cost 2.1-2.9 s of CPU, measured)
+        import multiprocessing
+        saved = {k: os.environ.get(k) for k in THREAD_VARS}
+        os.environ.update({k: "1" for k in THREAD_VARS})
+        try:
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+                futs = [ex.submit(run_sample, str(sw.scenario), s, str(out)) for s in todo]
+                for f in as_completed(futs):
+                    note(f.result())
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
     rows.sort(key=lambda r: r["index"])
     return rows
 
