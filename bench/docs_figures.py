@@ -110,18 +110,31 @@ def px4_results(files: list[Path]) -> str:
 def px4_summary(files: list[Path]) -> str:
     """Passed runs per case and vehicle, one column per campaign."""
     cols, cells = [], {}
-    for f in files:
+    for k, f in enumerate(files):
         title, table = _campaign(f)
         cols.append(title.split(",")[1].strip() if "," in title else title)
         head = [c.strip() for c in table[0].strip("|").split("|")]
         iv, ic, ip = head.index("vehicle"), head.index("case"), head.index("passed")
         for ln in table[2:]:
             c = [x.strip() for x in ln.strip("|").split("|")]
-            cells.setdefault((c[iv], c[ic]), []).append(c[ip])
+            cells.setdefault((c[iv], c[ic]), {})[k] = c[ip]
     rows = ["| vehicle | case | " + " | ".join(f"passed, {c}" for c in cols) + " |",
             "|---|---|" + "---|" * len(cols)]
-    rows += [f"| {v} | {c} | " + " | ".join(p) + " |" for (v, c), p in cells.items()]
+    rows += [f"| {v} | {c} | " + " | ".join(p.get(k, "-") for k in range(len(cols))) + " |"
+             for (v, c), p in sorted(cells.items())]
     return "\n".join(rows)
+
+
+def sweep_summary(path: Path) -> str:
+    """A sweep's summary.md: its title in bold, the statistics; the failed samples counted (the
+    list stays in the file)."""
+    text = path.read_text()
+    head, _, failed = text.partition("\nFailed samples:")
+    n_failed = sum(1 for ln in failed.splitlines() if ln.startswith("* "))
+    first, _, rest = head.partition("\n")
+    out = "**" + first.lstrip("# ").strip() + "**\n" + rest.rstrip("\n")
+    return out + (f"\n\n{n_failed} samples failed (each listed, with its seed, in the sweep's summary.md)."
+                  if n_failed else "")
 
 
 def lockstep(path: Path) -> str:
@@ -160,9 +173,8 @@ def main() -> int:
     if args.lockstep:
         blocks["docs/px4.md"]["lockstep"] = lockstep(args.lockstep)
     if args.sweep:
-        blocks["docs/ci.md"]["sweep"] = "\n\n".join(
-            lockstep(f) if f.suffix != ".md" else f.read_text().replace("# ", "**", 1).replace(
-                "\n", "**\n", 1).rstrip("\n") for f in args.sweep)
+        blocks["docs/ci.md"]["sweep"] = "\n\n".join(lockstep(f) if f.suffix != ".md" else sweep_summary(f)
+                                                    for f in args.sweep)
     changed = []
     for rel, new in blocks.items():
         path = ROOT / rel

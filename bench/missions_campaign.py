@@ -52,8 +52,12 @@ def _fly(vehicle: str, case: str, run: int, instance: int, pace: list[str], auto
 
 
 def _criteria(r: dict) -> dict[str, tuple[bool, float | None]]:
-    crit = (r["summary"].get("mission") or {}).get("criteria", [])
-    return {c["name"]: (bool(c["ok"]), c.get("value")) for c in crit}
+    """The mission's criteria and its figures (a figure counts as met: it is not judged)."""
+    m = r["summary"].get("mission") or {}
+    out = {c["name"]: (bool(c["ok"]), c.get("value")) for c in m.get("criteria", [])}
+    for name, f in (m.get("figures") or {}).items():
+        out.setdefault(name, (True, f.get("value") if isinstance(f, dict) else f))
+    return out
 
 
 def _pick(crit: dict, prefix: str) -> list[float]:

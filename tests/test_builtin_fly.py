@@ -49,7 +49,8 @@ def test_waypoint_mission_script_flies_to_its_end(tmp_path, vehicle):
     for needed in ("fixed-wing within 5 s", "mission finished", "landed within 5 m of home",
                    "disarmed within 120 s of RTL"):
         assert needed in names
-    assert sum(n.startswith("cross-track error") for n in names) == 3
+    xt = [f["value"] for k, f in m["figures"].items() if k.startswith("cross-track error")]
+    assert len(xt) == 3 and max(xt) <= 15.0             # the built-in autopilot stays within 15 m of its legs
     assert s["flight"]["autopilot"] == "builtin" and s["flight"]["mavlink"]["received"] > 0
     assert s["flight"]["mavlink"]["handler_errors"] == []
     assert not s["source"]["armed"] and s["source"]["landed_state"] == "ON_GROUND"

@@ -755,9 +755,12 @@ class ParamServer:
         elif t == "PARAM_SET":
             self.counts["sets"] += 1
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode().rstrip("\x00")
-            if params.get(name) is None:
+            if params.get(name) is None:        # PARAM_ERROR: MAVSDK fails the set at once (no 3 s of retries)
                 self.counts["refused"] += 1
                 self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, f"Parameter {name} unknown")
+                self.ep.link.send(mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                                       name.encode(), -1,
+                                                                       mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST))
                 return
             if params.kind(name) == INT32:
                 value = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])

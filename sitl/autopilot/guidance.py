@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from vehicle_models.frames import quat_to_euler
 
 from .params import ParamTable
 
@@ -382,7 +381,6 @@ class Guidance:
     h_rest: float = 0.0
     alt_hold: float = 0.0
     mission: object = None          # the MissionRunner while mode == "MISSION"
-    t: float = 0.0
     fw_speed: float | None = None   # DO_CHANGE_SPEED (airspeed)
     mc_speed: float | None = None   # DO_CHANGE_SPEED (ground speed, hover)
     t_armed: float | None = None
@@ -509,7 +507,6 @@ class Guidance:
             self.event(st.t, "Transition finished")
 
     def step(self, st: NavState) -> None:
-        self.t = st.t
         if not self.armed:
             self.motors_on = False
             return

@@ -29,7 +29,6 @@ POSITIONED = {NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TURNS, NAV_LOITER_TIME,
               NAV_TAKEOFF, NAV_VTOL_TAKEOFF, NAV_LAND, NAV_VTOL_LAND}
 FRAMES_GLOBAL_REL = (3, 6)
 FRAMES_GLOBAL_AMSL = (0, 5)
-FRAME_MISSION = 2
 
 
 @dataclass
@@ -48,9 +47,6 @@ class Item:
     y: int
     z: float
     mission_type: int = 0
-
-    def fields(self) -> dict:
-        return dict(self.__dict__)
 
 
 def check_item(it: Item) -> str | None:

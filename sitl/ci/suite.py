@@ -191,6 +191,11 @@ def command(case: Case, out: Path, instance: int) -> list[str]:
                  "--instance", str(instance), "--out", str(out), "--quiet", *pace]
     for k, v in case.params.items():
         cmd += ["--param", f"{k}={v:g}"]
+    if case.autopilot == "px4":
+        from ..px4.launcher import find_build
+        b = find_build()            # the build _skip_reason found ($PX4_BUILD_DIR or the shared one)
+        if b is not None:
+            cmd += ["--px4-build", str(b.root)]
     return cmd
 
 

@@ -261,9 +261,11 @@ def write_results(sw: Sweep, rows: list[dict], out: Path) -> None:
         for r in rows:
             w.writerow(r)
     ok = sum(1 for r in rows if r.get("ok"))
+    grounded = sum(1 for r in rows if isinstance(r.get("min_altitude_m"), (int, float)) and r["min_altitude_m"] < 1.0)
     lines = [f"# {sw.name}: {ok} of {len(rows)} samples passed", "",
              f"Scenario `{sw.scenario.name}`, sweep seed {sw.seed}; re-run sample i alone: "
-             "`vtol-sitl run SCENARIO --seed S --set KEY=VALUE ...` with its row of `results.csv`.", "",
+             "`vtol-sitl run SCENARIO --seed S --set KEY=VALUE ...` with its row of `results.csv`. "
+             f"{grounded} of {len(rows)} samples came down below 1 m.", "",
              "| figure | min | median | max | mean |", "|---|---|---|---|---|"]
     for c in cols:
         vals = [r[c] for r in rows if isinstance(r.get(c), (int, float)) and not isinstance(r.get(c), bool)

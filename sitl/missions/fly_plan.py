@@ -19,35 +19,12 @@ import argparse
 import sys
 from typing import Callable
 
-from .kit import FlightError, Monitor, Vehicle, Verdict, check_transitions, horizontal_distance_m, run
+from .kit import (DISARMED_GRACE_S, MODE_TRIES, FlightError, Monitor, Vehicle, Verdict, check_transitions,  # noqa: F401
+                  horizontal_distance_m, run, start_mission)
 from .plan import FRAME_GLOBAL_RELATIVE_ALT, load_plan
 
 LAND_RADIUS_M = 5.0
 DISARMED_WITHIN_S = 120.0
-
-
-MODE_TRIES = 3
-MODE_WAIT_S = 2.0
-DISARMED_GRACE_S = 3.0
-
-
-def start_mission(v: Vehicle, verdict: Verdict) -> None:
-    """Start the uploaded mission and see PX4 fly it: right after an upload PX4 can refuse mission
-    mode ("Switching to Mission is currently not available", while its navigator checks the new
-    mission) and still acknowledge the command; ask again, re-arming if its preflight timeout
-    disarmed it meanwhile."""
-    for attempt in range(MODE_TRIES):
-        v.mission_raw.start_mission()
-        try:
-            v.wait(lambda: v.telemetry.flight_mode().name == "MISSION", MODE_WAIT_S, "mission mode")
-            return
-        except FlightError:
-            if attempt == MODE_TRIES - 1:
-                raise FlightError(f"mission mode: not entered after {MODE_TRIES} requests "
-                                  f"(flight mode {v.telemetry.flight_mode().name})") from None
-            verdict.event(v.time_s(), f"not in mission mode ({v.telemetry.flight_mode().name}): asking again")
-            if not v.telemetry.armed():
-                v.action.arm()
 
 
 def _finished_while_armed(v: Vehicle) -> Callable[[], bool]:

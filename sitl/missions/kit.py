@@ -462,6 +462,30 @@ def return_and_land(v: Vehicle, verdict: Verdict, home, within_s: float = 120.0,
     verdict.check(f"landed within {radius_m:g} m of home", err <= radius_m, err, radius_m, "m")
 
 
+MODE_TRIES = 3
+MODE_WAIT_S = 2.0
+DISARMED_GRACE_S = 3.0
+
+
+def start_mission(v: Vehicle, verdict: Verdict) -> None:
+    """Start the uploaded mission and see PX4 fly it: right after an upload PX4 can refuse mission
+    mode ("Switching to Mission is currently not available", while its navigator checks the new
+    mission) and still acknowledge the command; ask again, re-arming if its preflight timeout
+    disarmed it meanwhile."""
+    for attempt in range(MODE_TRIES):
+        v.mission_raw.start_mission()
+        try:
+            v.wait(lambda: v.telemetry.flight_mode().name == "MISSION", MODE_WAIT_S, "mission mode")
+            return
+        except FlightError:
+            if attempt == MODE_TRIES - 1:
+                raise FlightError(f"mission mode: not entered after {MODE_TRIES} requests "
+                                  f"(flight mode {v.telemetry.flight_mode().name})") from None
+            verdict.event(v.time_s(), f"not in mission mode ({v.telemetry.flight_mode().name}): asking again")
+            if not v.telemetry.armed():
+                v.action.arm()
+
+
 @contextmanager
 def vtol_case(v: Vehicle, verdict: Verdict, takeoff_alt_m: float):
     """The frame of PX4's VTOL test cases: take off to ``takeoff_alt_m`` and transition to
