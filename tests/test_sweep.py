@@ -100,3 +100,24 @@ def test_a_bad_parameter_is_named(tmp_path, param, key):
     with pytest.raises(ConfigError) as e:
         load_sweep(f)
     assert e.value.key == key
+
+
+def test_ctrl_c_stops_a_sweep_at_once_and_resume_finishes_it(tmp_path):
+    import os
+    import signal
+    import time
+    f = _sweep(tmp_path, 40)
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "sweep", str(f), "--workers", "2", "--out", str(out),
+                          "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 120
+    while not (out / "samples" / "0003" / "summary.json").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    os.killpg(p.pid, signal.SIGINT)                  # a terminal's Ctrl-C reaches the whole group
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "Traceback" not in err and "--resume" in err
+    done = len([d for d in (out / "samples").iterdir() if (d / "summary.json").exists()])
+    assert 4 <= done < 40
+    rows = run_sweep(load_sweep(f), out, workers=2, resume=True)
+    assert len(rows) == 40 and sum(bool(r.get("resumed")) for r in rows) == done

@@ -156,6 +156,12 @@ def _inputs_hash(s: dict) -> str:
 THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+def _ignore_sigint() -> None:
+    """In a worker: a terminal's Ctrl-C reaches the whole process group; the parent handles it."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_sample(scenario: str, sample: dict, out_dir: str) -> dict:
     """One sample in this process: the scenario with its inputs and seed; the row of the table."""
     from ..runner import run_scenario
@@ -239,10 +245,20 @@ def run_sweep(sw: Sweep, out: Path, workers: int | None = None, dask: str | None
         saved = {k: os.environ.get(k) for k in THREAD_VARS}
         os.environ.update({k: "1" for k in THREAD_VARS})
         try:
-            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+            ex = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=_ignore_sigint)
+            try:
                 futs = [ex.submit(run_sample, str(sw.scenario), s, str(out)) for s in todo]
                 for f in as_completed(futs):
                     note(f.result())
+            except KeyboardInterrupt:
+                # the samples not started are dropped; the running ones stopped (SIGTERM: no
+                # traceback; their directories have no summary, so --resume runs them again)
+                for proc in list(getattr(ex, "_processes", {}).values()):
+                    proc.terminate()
+                raise
+            finally:
+                ex.shutdown(wait=True, cancel_futures=True)
         finally:
             for k, v in saved.items():
                 if v is None:
