@@ -304,7 +304,8 @@ class TailsitterController:
 
     Setpoints: ``speed`` (m/s, along the heading), ``altitude`` (m, up from the NED origin) and
     ``heading`` (rad from north, as :func:`.builtin.make_builtin` passes it), each a
-    :class:`~.setpoints.Schedule` of time in seconds.
+    :class:`~.setpoints.Schedule` of time in seconds (or a :class:`~.setpoints.Live` value a
+    guidance layer sets); in hover, ``hover_target`` (N, E m) moves the position reference there.
 
     Reference (advanced every update by ``dt = period_steps / physics_rate_hz``):
 

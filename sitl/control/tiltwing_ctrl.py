@@ -482,6 +482,11 @@ class TiltwingController:
     Setpoints (time schedules): ``speed`` m/s (picks the target trim index), ``altitude`` m above the NED
     origin, ``heading`` in rad from north (``sitl.control.builtin`` converts the scenario's degrees).  The
     trims are flown along the heading; a heading change is a flat turn (no coordinated-turn reference).
+
+    ``ramp_m_s2`` (None: the paper's scheduler) makes the trim index follow a speed reference ramped
+    at that rate instead of stepping on the settling gates (the built-in autopilot's transitions in
+    seconds, :mod:`sitl.autopilot.guidance`); ``hover_target`` (N, E m, set by a guidance layer) adds a
+    velocity towards it at the hover trim.
     """
 
     def __init__(self, vehicle, speed: Schedule, altitude: Schedule, heading: Schedule,
