@@ -275,11 +275,11 @@ def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
 RUN_OUTPUTS = ("log.csv", "summary.json", "corridor.csv")
 
 
-def disturbances(sc: Scenario, vehicle: Vehicle, source) -> "WindField | None":
+def disturbances(sc: Scenario) -> "WindField | None":
     """The scenario's turbulence, gusts and shear as a :class:`sitl.disturbances.turbulence.WindField`
     (None: a steady wind), seeded from the run's seed (its own stream: the sensors' noise is not
-    shifted by it).  A built-in controller keeps knowing the mean wind only (the trims are
-    air-relative: a controller that knew each gust would not be tested by it)."""
+    shifted by it).  The controllers know the mean wind only (``Vehicle.mean_wind_N``: a
+    controller that knew each gust would not be tested by it)."""
     d = sc.disturbances
     if not d.any:
         return None
@@ -288,10 +288,6 @@ def disturbances(sc: Scenario, vehicle: Vehicle, source) -> "WindField | None":
     wf = WindField(mean_ned_m_s=sc.wind_ned_m_s, sigma_m_s=d.sigma_m_s, scale_m=d.scale_m, intensity=d.intensity,
                    w20_m_s=d.w20_m_s, min_airspeed_m_s=d.min_airspeed_m_s, shear_alpha=d.shear_alpha,
                    shear_ref_m=d.shear_ref_m, gusts=[Gust(*g) for g in d.gusts], rng=rng)
-    mean = np.array(sc.wind_ned_m_s, dtype=float)
-    for obj in (source, getattr(source, "ctrl", None)):
-        if obj is not None and isinstance(getattr(obj, "wind", None), np.ndarray):
-            obj.wind = mean.copy()
     return wf
 
 
@@ -342,7 +338,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
     per_log = sc.physics_rate_hz // sc.log_rate_hz
     chunk = per_log if source.period_steps is None else math.gcd(per_log, source.period_steps)
     extra = list(getattr(source, "log_columns", []))
-    wind = disturbances(sc, vehicle, source)
+    wind = disturbances(sc)
     if wind is not None:            # the air changes at least every turbulence grid step
         chunk = math.gcd(chunk, max(1, round(wind.grid_s * sc.physics_rate_hz)))
     faults = None
@@ -399,8 +395,8 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
             n = min(chunk, n_total - clock.step_index)
             if wind is not None:            # the air over this chunk, at its middle
                 wl = wind.last
-                env_wind[:] = wind.update(clock.t_s + 0.5 * n * dt, float(-x[2]),
-                                          math.sqrt((x[3] - wl[0]) ** 2 + (x[4] - wl[1]) ** 2 + (x[5] - wl[2]) ** 2))
+                wind.update(clock.t_s + 0.5 * n * dt, float(-x[2]),
+                            math.sqrt((x[3] - wl[0]) ** 2 + (x[4] - wl[1]) ** 2 + (x[5] - wl[2]) ** 2), env_wind)
             step(x, u if faults is None else faults.apply(clock.t_s, u), params, dt, n, clock.t_s)
             xs = x.tolist()
             # NaN and inf propagate into the sum (a sum overflowing from finite states only costs

@@ -118,6 +118,7 @@ def test_ctrl_c_stops_a_sweep_at_once_and_resume_finishes_it(tmp_path):
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130 and "Traceback" not in err and "--resume" in err
     done = len([d for d in (out / "samples").iterdir() if (d / "summary.json").exists()])
-    assert 4 <= done < 40
+    # sample 3 had finished (two workers finish out of order: 0-2 need not have); not all 40
+    assert (out / "samples" / "0003" / "summary.json").exists() and 1 <= done < 40
     rows = run_sweep(load_sweep(f), out, workers=2, resume=True)
     assert len(rows) == 40 and sum(bool(r.get("resumed")) for r in rows) == done

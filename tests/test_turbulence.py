@@ -73,8 +73,8 @@ def test_the_realisation_is_the_seeds_and_not_the_query_rate():
     a = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(5))
     b = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(5))
     c = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(6))
-    wa = {round(k * 0.004, 6): a.update(k * 0.004, 50.0, V).copy() for k in range(2500)}     # 1 kHz physics, 4-step chunks
-    wb = {round(k * 0.002, 6): b.update(k * 0.002, 50.0, V).copy() for k in range(5000)}     # 500 Hz, 1-step chunks
+    wa = {round(k * 0.004, 6): np.array(a.update(k * 0.004, 50.0, V)) for k in range(2500)}   # 1 kHz physics, 4-step chunks
+    wb = {round(k * 0.002, 6): np.array(b.update(k * 0.002, 50.0, V)) for k in range(5000)}   # 500 Hz, 1-step chunks
     common = [t for t in wa if t in wb]
     assert len(common) == 2500
     assert max(np.abs(wa[t] - wb[t]).max() for t in common) < 1e-12

@@ -130,6 +130,18 @@ class Vehicle:
     # --- environment -----------------------------------------------------------------------
     def set_environment(self, env: Environment) -> None:
         self.params[0][:S.ENV_N] = env.pack()
+        self.mean_wind_N[:] = env.wind_ned_m_s
+
+    @property
+    def mean_wind_N(self) -> np.ndarray:
+        """The steady wind (NED, m/s) of the last :meth:`set_environment`: what a controller may
+        know of the air.  The physics' own wind slot also carries the disturbances a run adds
+        between steps (``sitl.disturbances``); this array does not, and follows set_environment
+        in place (a controller may hold it)."""
+        w = self.__dict__.get("_mean_wind_N")
+        if w is None:
+            w = self._mean_wind_N = self.params[0][S.ENV_WIND:S.ENV_WIND + 3].copy()
+        return w
 
     @property
     def gravity_m_s2(self) -> float:

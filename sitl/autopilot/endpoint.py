@@ -40,6 +40,9 @@ from dataclasses import dataclass, field
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from vehicle_models.frames import quat_to_euler  # noqa: E402
+
+from ..sensors import flat_earth_geodetic  # noqa: E402
 from .guidance import FW, MC, TO_FW, TO_MC, NavState  # noqa: E402
 from .mission import Item, MissionRunner, check_item  # noqa: E402
 from .params import INT32, ParamTable  # noqa: E402
@@ -68,31 +71,22 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
 
-_WGS84_A_M, _WGS84_E2 = 6378137.0, 6.69437999014e-3
-
-
-@dataclass(frozen=True)
 class Geo:
-    """Flat-earth NED about home <-> geodetic (the same tangent plane as the PX4 bridge's GPS,
-    :func:`sitl.sensors.flat_earth_geodetic`)."""
-    lat0_deg: float
-    lon0_deg: float
-    alt0_m: float
+    """NED about home <-> geodetic, on the PX4 bridge's tangent plane
+    (:func:`sitl.sensors.flat_earth_geodetic`, its GPS); the inverse from that function's own
+    (linear) scale factors."""
 
-    def _radii(self) -> tuple[float, float]:
-        s = math.sin(math.radians(self.lat0_deg))
-        d = 1.0 - _WGS84_E2 * s * s
-        return _WGS84_A_M * (1.0 - _WGS84_E2) / d ** 1.5, _WGS84_A_M / math.sqrt(d)
+    def __init__(self, lat0_deg: float, lon0_deg: float, alt0_m: float):
+        self.lat0_deg, self.lon0_deg, self.alt0_m = lat0_deg, lon0_deg, alt0_m
+        lat, lon, _ = flat_earth_geodetic(lat0_deg, lon0_deg, alt0_m, 1000.0, 1000.0, 0.0)
+        self._m_per_rad = (1000.0 / math.radians(lat - lat0_deg), 1000.0 / math.radians(lon - lon0_deg))
 
     def to_geo(self, n: float, e: float, d: float) -> tuple[float, float, float]:
-        rm, rn = self._radii()
-        return (self.lat0_deg + math.degrees(n / rm),
-                self.lon0_deg + math.degrees(e / (rn * math.cos(math.radians(self.lat0_deg)))), self.alt0_m - d)
+        return flat_earth_geodetic(self.lat0_deg, self.lon0_deg, self.alt0_m, n, e, d)
 
     def to_ned(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
-        rm, rn = self._radii()
-        return (math.radians(lat_deg - self.lat0_deg) * rm,
-                math.radians(lon_deg - self.lon0_deg) * rn * math.cos(math.radians(self.lat0_deg)))
+        kn, ke = self._m_per_rad
+        return math.radians(lat_deg - self.lat0_deg) * kn, math.radians(lon_deg - self.lon0_deg) * ke
 
 
 def parse_mavlink_url(url: str) -> tuple[str, int]:
@@ -170,10 +164,11 @@ class TelemetryServer:
         self.interval_s = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
         self.next_t = {k: 0.0 for k in DEFAULT_RATES_HZ}
         self.once: set[int] = set()         # REQUEST_MESSAGE: sent at the next tick
+        self.builders = self._builders()    # message id -> the method that makes it
         self.requests: list[tuple[float, int, float]] = []     # SET_MESSAGE_INTERVAL: (t s, id, us)
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
-        if msg_id not in self.builders():
+        if msg_id not in self.builders:
             return False
         self.requests.append((round(self.ep.t, 3), msg_id, interval_us))
         if interval_us == -1:
@@ -189,7 +184,7 @@ class TelemetryServer:
         self.next_t.setdefault(msg_id, 0.0)
         return True
 
-    def builders(self) -> dict:
+    def _builders(self) -> dict:
         return {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat, mavlink.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
             mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
@@ -205,7 +200,7 @@ class TelemetryServer:
         }
 
     def tick(self, t: float) -> None:
-        b = self.builders()
+        b = self.builders
         for mid in list(self.once):
             self.once.discard(mid)
             self.ep.link.send(b[mid]())
@@ -248,7 +243,6 @@ class TelemetryServer:
 
     def attitude(self):
         x = self.ep.x
-        from vehicle_models.frames import quat_to_euler
         r, p, y = quat_to_euler(x[6:10])
         return mavlink.MAVLink_attitude_message(self._ms(), r, p, y, float(x[10]), float(x[11]), float(x[12]))
 
@@ -338,7 +332,6 @@ class _Cmd:
     y: float
     z: float
     src: tuple[int, int]
-    addr: tuple[str, int]
 
 
 class CommandServer:
@@ -373,10 +366,9 @@ class CommandServer:
         p = (msg.param1, msg.param2, msg.param3, msg.param4)
         if t == "COMMAND_LONG":
             c = _Cmd(msg.command, p + (msg.param5, msg.param6, msg.param7), None, msg.param5, msg.param6,
-                     msg.param7, (msg.get_srcSystem(), msg.get_srcComponent()), addr)
+                     msg.param7, (msg.get_srcSystem(), msg.get_srcComponent()))
         else:
-            c = _Cmd(msg.command, p, msg.frame, msg.x, msg.y, msg.z, (msg.get_srcSystem(), msg.get_srcComponent()),
-                     addr)
+            c = _Cmd(msg.command, p, msg.frame, msg.x, msg.y, msg.z, (msg.get_srcSystem(), msg.get_srcComponent()))
         self.counts["commands"] += 1
         if c.command in self.IMMEDIATE:
             self.immediate(c)
@@ -394,7 +386,7 @@ class CommandServer:
         elif c.command in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             mid = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION if c.command != mavlink.MAV_CMD_REQUEST_MESSAGE \
                 else int(_finite(c.params[0], -1))
-            if mid in tel.builders():
+            if mid in tel.builders:
                 self.ack(c, mavlink.MAV_RESULT_ACCEPTED)
                 tel.once.add(mid)
             else:
@@ -569,7 +561,7 @@ class MissionServer:
             state = mavlink.MISSION_STATE_NOT_STARTED
         return min(r.current, len(r.items) - 1), len(r.items), state
 
-    def _ack(self, addr, src, result: int, mission_type: int = 0) -> None:
+    def _ack(self, src, result: int, mission_type: int = 0) -> None:
         self.ep.link.send(mavlink.MAVLink_mission_ack_message(src[0], src[1], result, mission_type))
 
     def receive(self, msg, addr) -> None:
@@ -580,12 +572,12 @@ class MissionServer:
         mtype = getattr(msg, "mission_type", 0)
         if t == "MISSION_COUNT":
             if mtype != 0:
-                self._ack(addr, src, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+                self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
                 return
             if msg.count == 0:
-                self._install([], src, addr)
+                self._install([], src)
                 return
-            self.upload = {"count": msg.count, "items": {}, "next": 0, "src": src, "addr": addr,
+            self.upload = {"count": msg.count, "items": {}, "next": 0, "src": src,
                            "t": time.monotonic(), "tries": 0}
             self._request(0)
         elif t == "MISSION_ITEM_INT" and self.upload is not None:
@@ -599,11 +591,11 @@ class MissionServer:
             up["t"], up["tries"] = time.monotonic(), 0
             if up["next"] == up["count"]:
                 self.upload = None
-                self._install([up["items"][i] for i in range(up["count"])], up["src"], up["addr"])
+                self._install([up["items"][i] for i in range(up["count"])], up["src"])
             else:
                 self._request(up["next"])
         elif t == "MISSION_ITEM":
-            self._ack(addr, src, mavlink.MAV_MISSION_UNSUPPORTED, mtype)     # MAVLink 2: the INT items only
+            self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mtype)     # MAVLink 2: the INT items only
         elif t == "MISSION_REQUEST_LIST":
             if mtype != 0:
                 self.ep.link.send(mavlink.MAVLink_mission_count_message(src[0], src[1], 0, mtype))
@@ -616,7 +608,7 @@ class MissionServer:
             with self.lock:
                 items = list(self.items)
             if not 0 <= msg.seq < len(items):
-                self._ack(addr, src, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
+                self._ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
                 return
             it = items[msg.seq]
             cur = 1 if self.runner is not None and it.seq == self.runner.current else 0
@@ -627,9 +619,9 @@ class MissionServer:
             pass                                    # the end of a download
         elif t == "MISSION_CLEAR_ALL":
             if mtype != 0:
-                self._ack(addr, src, mavlink.MAV_MISSION_ACCEPTED, mtype)
+                self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mtype)
                 return
-            self._install([], src, addr)
+            self._install([], src)
         elif t == "MISSION_SET_CURRENT":
             why = self.set_current(msg.seq)
             if why is not None:
@@ -650,26 +642,26 @@ class MissionServer:
             up["t"] = time.monotonic()
             if up["tries"] > self.RETRIES:
                 self.upload = None
-                self._ack(up["addr"], up["src"], mavlink.MAV_MISSION_OPERATION_CANCELLED)
+                self._ack(up["src"], mavlink.MAV_MISSION_OPERATION_CANCELLED)
                 self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_WARNING,
                                              f"Mission upload timed out at item {up['next']} of {up['count']}")
                 return
             self._request(up["next"])
 
-    def _install(self, items: list[Item], src, addr) -> None:
+    def _install(self, items: list[Item], src) -> None:
         for it in items:
             why = check_item(it)
             if why is not None:
                 self.counts["rejected"] += 1
                 self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_CRITICAL, why)
-                self._ack(addr, src, mavlink.MAV_MISSION_UNSUPPORTED)
+                self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED)
                 return
         runner = MissionRunner(items, self.ep.geo.to_ned, self.ep.geo.alt0_m) if items else None
         with self.lock:
             self.items = items
             self.pending = runner if runner is not None else None
         self.counts["uploads"] += 1
-        self._ack(addr, src, mavlink.MAV_MISSION_ACCEPTED)
+        self._ack(src, mavlink.MAV_MISSION_ACCEPTED)
 
     def set_current(self, seq: int) -> str | None:
         with self.lock:

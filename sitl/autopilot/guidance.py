@@ -153,8 +153,7 @@ class TiltwingAirframe(Airframe):
 
     def _bind(self) -> None:
         c = self.ctrl
-        c._sched = [self.speed, self.alt, self.heading]
-        c.speed, c.altitude, c.heading = self.speed, self.alt, self.heading
+        c._sched = [self.speed, self.alt, self.heading]     # what its update reads
         c.ramp = self.RAMP_UP_M_S2
 
     def mc_speed_max(self) -> float:
@@ -388,7 +387,6 @@ class Guidance:
     _hdg_cmd: float | None = None
     _alt_cmd: float = 0.0
     home_ne: tuple[float, float] = (0.0, 0.0)
-    on_disarm: object = None
     _x: object = None               # the state vector, for a controller reset at take-off
 
     # --- helpers the tasks use -------------------------------------------------------------------
@@ -463,6 +461,11 @@ class Guidance:
         v = self.cruise_speed()
         return v / self.air.turn_rate_plan(v)
 
+    def turn_radius_flown(self) -> float:
+        """The radius the vehicle turns at at the cruise airspeed (its turn-rate limit), m."""
+        v = self.cruise_speed()
+        return v / self.air.turn_rate_max(v)
+
     def turn_anticipation(self, st: NavState, chi_q: float, next_ne, task) -> float:
         """How far before a waypoint the turn onto the next leg begins: ``R tan(turn / 2)`` with the
         radius the vehicle turns at (its heading rate limit, not the planning margin), plus the
@@ -472,7 +475,7 @@ class Guidance:
         chi_next = math.atan2(next_ne[1] - task.e, next_ne[0] - task.n)
         turn = abs(wrap(chi_next - chi_q))
         v = self.cruise_speed()
-        r = v / self.air.turn_rate_max(v)
+        r = self.turn_radius_flown()
         return min(r * math.tan(0.5 * min(turn, 0.9 * math.pi)), 2.0 * r) + v * self.air.HEADING_LAG_S * turn / math.pi
 
     def follow_line(self, st: NavState, on: float, oe: float, chi_q: float, alt: float) -> None:
@@ -572,8 +575,6 @@ class Guidance:
         self.tasks.clear()
         self.mode = "HOLD"
         self.event(t, "Disarmed" + (f" ({why})" if why else ""))
-        if self.on_disarm is not None:
-            self.on_disarm()
         return None
 
     def takeoff(self, st: NavState, alt_m: float | None = None) -> str | None:
@@ -848,7 +849,7 @@ class _BackTransitionAt(Task):
         course = math.atan2(st.ve, st.vn)
         err = abs(wrap(course - brg))
         aligned = err < math.radians(30.0)
-        r_turn = g.cruise_speed() / g.air.turn_rate_max(g.cruise_speed())
+        r_turn = g.turn_radius_flown()
         if self.outbound:
             if d > d_stop + r_turn:
                 self.outbound = False

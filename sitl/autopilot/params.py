@@ -75,7 +75,6 @@ class ParamTable:
             if k in self._v:
                 self._v[k] = float(v)
         self.user_set: set[str] = set()       # names set by the user (--param), not the defaults
-        self.listeners: list = []
 
     def __len__(self) -> int:
         return len(self.names)
@@ -109,9 +108,6 @@ class ParamTable:
             self._v[name] = float(value)
         return None
 
-    def snapshot(self) -> dict[str, float]:
-        with self._lock:
-            return dict(self._v)
 
 
 def vehicle_overrides(vehicle, instance: int) -> dict[str, float]:

@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from vehicle_models import state as S
+from vehicle_models.frames import quat_to_euler
 
 from ..clock import WallSchedule
 from ..controllers import SourceError
@@ -33,7 +34,7 @@ def heading_of(q) -> float:
     w, x, y, z = q
     s_pitch = -2.0 * (x * z - w * y)                 # sin(theta) = -R[2, 0]
     if abs(s_pitch) < 0.866:
-        return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        return quat_to_euler(q)[2]
     zn, ze = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x)
     return math.atan2(ze, zn) if s_pitch > 0.0 else math.atan2(-ze, -zn)
 
@@ -61,7 +62,7 @@ class BuiltinAutopilot:
         self.pace = pace if pace is not None else (WallSchedule() if speed_factor else None)
         self.ready_after_s = ready_after_s
         self.motors = [i for i, a in enumerate(vehicle.actuators) if a.unit == "rad/s"]
-        self.wind = vehicle.params[0][S.ENV_WIND:S.ENV_WIND + 3]
+        self.wind = vehicle.mean_wind_N         # the steady wind: gusts are not known to an autopilot
         self.log_columns = list(self.ctrl.log_columns) + ["ap_mode", "ap_vtol_state", "ap_armed"]
         self.n_updates = 0
         self.nav: NavState | None = None

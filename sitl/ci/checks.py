@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 from vehicle_models import ConfigError
 
+# the figures a run's summary gives (under "source" or at the top) that the CI reports carry
+SUMMARY_FIGURES = ("max_altitude_error_m", "altitude_lost_m", "max_sideslip_deg", "transition_time_s")
 KINDS = ("altitude_band", "reach", "landed_within", "max_roll_deg", "max_pitch_deg", "max_rate_deg_s",
          "max_sideslip_deg", "vtol_state", "energy_budget")
 KEYS = {"kind", "name", "from_s", "to_s", "min_m", "max_m", "point_ned_m", "point_ne_m", "radius_m", "by_s",

@@ -47,6 +47,8 @@ from xml.sax.saxutils import escape, quoteattr
 from vehicle_models import ConfigError
 from vehicle_models.errors import read_toml
 
+from .checks import SUMMARY_FIGURES
+
 CASE_KEYS = {"name", "scenario", "mission", "vehicle", "autopilot", "speed_factor", "timeout_s", "repeat", "set",
              "params"}
 SUITE_KEYS = {"name", "timeout_s", "repeat"}
@@ -220,7 +222,7 @@ def _figures(summary: dict) -> tuple[dict, list]:
             failed.append(f"{c['name']}: {c.get('value')} (limit {c.get('limit')})")
     for k in summary.get("criteria_failed", []) or []:
         failed.append(k)
-    for k in ("max_altitude_error_m", "altitude_lost_m", "max_sideslip_deg", "transition_time_s"):
+    for k in SUMMARY_FIGURES:
         v = (summary.get("source") or {}).get(k, summary.get(k))
         if isinstance(v, (int, float)):
             figs[k] = v

@@ -49,6 +49,8 @@ import numpy as np
 
 from vehicle_models import ConfigError
 
+from .checks import SUMMARY_FIGURES
+
 DISTS = ("uniform", "normal", "choice", "grid")
 
 
@@ -169,13 +171,17 @@ def run_sample(scenario: str, sample: dict, out_dir: str) -> dict:
     d = Path(out_dir) / "samples" / f"{sample['index']:04d}"
     t0 = time.monotonic()
     row = {"index": sample["index"], "seed": sample["seed"], **{k: json.dumps(v) for k, v in sample["inputs"].items()}}
+    # the inputs first, an old summary gone: a summary (written last) then marks a finished run
+    # of these inputs, even when the worker is stopped at any moment (--resume trusts it)
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "summary.json").unlink(missing_ok=True)
+    (d / "inputs.json").write_text(json.dumps({"hash": _inputs_hash(sample), **sample}))
     try:
         sc = load_scenario(scenario, {**sample["inputs"], "seed": sample["seed"]})
         res = run_scenario(sc, d)
         s = res.summary
     except ConfigError as e:            # a drawn value the scenario cannot take: this sample's failure
         return {**row, "ok": False, "message": f"bad input: {e}", "wall_s": round(time.monotonic() - t0, 3)}
-    (d / "inputs.json").write_text(json.dumps({"hash": _inputs_hash(sample), **sample}))
     return _row(sample, s, round(time.monotonic() - t0, 3))
 
 
@@ -184,7 +190,7 @@ def _row(sample: dict, s: dict, wall_s) -> dict:
     row = {"index": sample["index"], "seed": sample["seed"], **{k: json.dumps(v) for k, v in sample["inputs"].items()},
            "ok": bool(s.get("ok")), "message": s.get("message", ""), "wall_s": wall_s}
     src = s.get("source") or {}
-    for k in ("max_altitude_error_m", "altitude_lost_m", "max_sideslip_deg", "transition_time_s"):
+    for k in SUMMARY_FIGURES:
         v = src.get(k, s.get(k))
         if isinstance(v, (int, float)):
             row[k] = round(float(v), 6)
@@ -202,7 +208,7 @@ def _done(out: Path, sample: dict) -> dict | None:
         s = json.loads((d / "summary.json").read_text())
     except (OSError, ValueError):
         return None
-    if meta.get("hash") != _inputs_hash(sample):
+    if meta.get("hash") != _inputs_hash(sample) or s.get("exit_code") == 130:     # other inputs, or interrupted
         return None
     return {**_row(sample, s, s.get("wall_time_s")), "resumed": True}
 
@@ -320,8 +326,7 @@ def _plots(sw: Sweep, rows: list[dict], out: Path) -> None:
         import matplotlib.pyplot as plt
     except ImportError:
         return
-    figs = [c for c in ("max_altitude_error_m", "altitude_lost_m", "max_sideslip_deg", "transition_time_s")
-            if any(isinstance(r.get(c), (int, float)) for r in rows)]
+    figs = [c for c in SUMMARY_FIGURES if any(isinstance(r.get(c), (int, float)) for r in rows)]
     margins = [c for c in dict.fromkeys(k for r in rows for k in r) if c.startswith("margin: ")]
     shown = figs + margins
     if shown:

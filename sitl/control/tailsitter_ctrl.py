@@ -374,7 +374,7 @@ class TailsitterController:
         self.scale = [float(a.scale) for a in vehicle.actuators]
         self.u_lo = [float(a.cmd_min) for a in vehicle.actuators]
         self.u_hi = [float(a.cmd_max) for a in vehicle.actuators]
-        self.wind = vehicle.params[0][S.ENV_WIND:S.ENV_WIND + 3]   # a view: follows set_environment
+        self.wind = vehicle.mean_wind_N         # the steady wind only, following set_environment
         self.acc, self.dec = accel_m_s2, decel_m_s2
         self.climb_rate = climb_rate_m_s
         self.head_rate = math.radians(heading_rate_deg_s)

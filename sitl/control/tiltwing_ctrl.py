@@ -582,7 +582,7 @@ class TiltwingController:
     def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
         self._hv = [0.0, 0.0]
         self._hi = [0.0, 0.0]
-        self.wind = [float(w) for w in self.vehicle.params[0][S.ENV_WIND:S.ENV_WIND + 3]]
+        self.wind = [float(w) for w in self.vehicle.mean_wind_N]
         self.i = self._index_of(math.hypot(x[3] - self.wind[0], x[4] - self.wind[1]))
         self.u_ref = self.speed_list[self.i]
         self.i_start = self.i

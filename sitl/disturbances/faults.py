@@ -57,6 +57,7 @@ class FaultSchedule:
         self.index = {n: i for i, n in enumerate(names)}
         self.motors = [i for i, a in enumerate(vehicle.actuators) if a.unit == "rad/s"]
         self.scale = np.ones(len(names))            # motor speed scale
+        self._out = np.zeros(len(names))
         self.hold: dict[int, float | None] = {}     # servo: held command (None: to be taken at the fault)
         self.k_next = 0
         self.applied: list[dict] = []
@@ -97,7 +98,7 @@ class FaultSchedule:
             self._fire(self._injected.pop(0), t_s, u)
         if not self.applied:
             return u
-        out = u * self.scale
+        out = np.multiply(u, self.scale, out=self._out)        # no array made per chunk
         for i, v in self.hold.items():
             out[i] = v
         return out

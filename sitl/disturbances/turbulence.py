@@ -141,13 +141,16 @@ class Gust:
     half_length_s: float
     direction_ned: tuple[float, float, float] = (0.0, 0.0, -1.0)
 
-    def at(self, t_s: float) -> np.ndarray:
+    def __post_init__(self):
+        n = math.sqrt(sum(c * c for c in self.direction_ned))
+        self._unit = tuple(c / n for c in self.direction_ned)
+
+    def at(self, t_s: float) -> tuple[float, float, float]:
         tt = t_s - self.t0_s
         if tt < 0.0 or tt > 2.0 * self.half_length_s:
-            return np.zeros(3)
-        d = np.asarray(self.direction_ned, dtype=float)
-        d = d / np.linalg.norm(d)
-        return 0.5 * self.amplitude_m_s * (1.0 - math.cos(math.pi * tt / self.half_length_s)) * d
+            return 0.0, 0.0, 0.0
+        a = 0.5 * self.amplitude_m_s * (1.0 - math.cos(math.pi * tt / self.half_length_s))
+        return a * self._unit[0], a * self._unit[1], a * self._unit[2]
 
 
 @dataclass
@@ -182,6 +185,7 @@ class WindField:
         self._t_grid = 0.0
         self._prev = [0.0, 0.0, 0.0]
         self._next = [0.0, 0.0, 0.0]
+        self._mean = self.mean.tolist()
         self.last = self.mean.copy()
 
     def parameters(self, h_m: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -223,25 +227,33 @@ class WindField:
         p, n = self._prev, self._next
         return [p[0] + a * (n[0] - p[0]), p[1] + a * (n[1] - p[1]), p[2] + a * (n[2] - p[2])]
 
-    def mean_at(self, h_m: float) -> np.ndarray:
+    def shear_factor(self, h_m: float) -> float:
+        """The mean wind's factor at height ``h_m``: 1, or ``(h / h_ref)^alpha`` (0 at the ground)."""
         if self.shear_alpha is None:
-            return self.mean
-        if h_m <= 0.0:
-            return np.zeros(3)
-        return self.mean * (h_m / self.shear_ref_m) ** self.shear_alpha
+            return 1.0
+        return 0.0 if h_m <= 0.0 else (h_m / self.shear_ref_m) ** self.shear_alpha
 
-    def update(self, t_s: float, h_m: float, airspeed_m_s: float) -> np.ndarray:
-        w = self.mean_at(h_m).copy()
+    def update(self, t_s: float, h_m: float, airspeed_m_s: float,
+               out: np.ndarray | None = None) -> tuple[float, float, float]:
+        """The wind at ``t_s`` (NED, m/s), written into ``out`` too when given (the physics' wind
+        slot: no array is made per call); ``last`` holds it as well."""
+        k = self.shear_factor(h_m)
+        m = self._mean
+        wn, we, wd = k * m[0], k * m[1], k * m[2]
         if self.turbulent:
             tu, tv, tw = self.turbulence(t_s, h_m, airspeed_m_s)
             c, s = self._cs
-            w[0] += c * tu - s * tv
-            w[1] += s * tu + c * tv
-            w[2] += tw
+            wn += c * tu - s * tv
+            we += s * tu + c * tv
+            wd += tw
         for g in self.gusts:
-            w += g.at(t_s)
-        self.last = w
-        return w
+            gn, ge, gd = g.at(t_s)
+            wn, we, wd = wn + gn, we + ge, wd + gd
+        w = self.last
+        w[0], w[1], w[2] = wn, we, wd
+        if out is not None:
+            out[0], out[1], out[2] = wn, we, wd
+        return wn, we, wd
 
     @property
     def steady(self) -> bool:
