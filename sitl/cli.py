@@ -116,6 +116,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="builtin: sign MAVLink 2 with this 32-byte key (64 hex digits) and accept only signed packets")
     f.add_argument("--ready-timeout", type=float, default=120.0,
                    help="wall s for the autopilot to be ready to arm (default 120)")
+    f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a scenario key under environment, faults or assert (TOML value), e.g. "
+                        "'faults=[{t_s=30, unit=\"sensor_gps\", type=\"off\"}]'; may be repeated")
     f.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     f.add_argument("--out", help="output directory (default: out/fly-<vehicle>)")
     f.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -309,6 +312,7 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
 
 def _cmd_fly(args: argparse.Namespace) -> int:
     from .fly import FlyOptions, fly, parse_param
+    from .scenario import parse_override
 
     for name, v in (("--duration", args.duration), ("--speed-factor", args.speed_factor),
                     ("--ready-timeout", args.ready_timeout)):
@@ -322,7 +326,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         out=Path(args.out) if args.out else Path("out") / f"fly-{name}", duration_s=args.duration,
         mission=Path(args.mission) if args.mission else None, script=Path(args.script) if args.script else None,
         transport=args.transport, seed=args.seed, ready_timeout_s=args.ready_timeout, quiet=args.quiet,
-        verbose=args.verbose, mavlink=list(args.mavlink), mavlink_key=args.mavlink_key)
+        verbose=args.verbose, mavlink=list(args.mavlink), mavlink_key=args.mavlink_key,
+        sets=dict(parse_override(t, "vtol-sitl fly") for t in args.set))
     return fly(opts)
 
 

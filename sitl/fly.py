@@ -47,6 +47,9 @@ SHUTDOWN_GRACE_S = 15.0         # wall time PX4 has to shut down while still bei
 # flight outputs of an earlier run in the same directory, removed first: a run owns its directory
 OUTPUTS = ("script.log", "verdict.json")        # beside the run's own (runner.clear_outputs)
 AUTOPILOTS = ("px4", "builtin")
+# the scenario keys a flight takes from --set: the air, faults and checks (the vehicle, its start and
+# its controller are the flight's own options)
+FLY_SET_KEYS = ("environment", "faults", "assert")
 
 
 @dataclass
@@ -69,6 +72,7 @@ class FlyOptions:
     verbose: bool = False
     mavlink: list[str] = field(default_factory=list)     # builtin: more outputs, udp://HOST:PORT
     mavlink_key: str | None = None                        # builtin: MAVLink 2 signing key, 64 hex digits
+    sets: dict = field(default_factory=dict)              # --set: scenario keys under FLY_SET_KEYS
 
 
 def _say(opts: FlyOptions, msg: str) -> None:
@@ -118,6 +122,10 @@ def check_options(opts: FlyOptions) -> None:
             key = b""
         if len(key) != 32:
             raise ConfigError(where, "--mavlink-key", f"64 hex digits (a 32-byte key), got {opts.mavlink_key!r}")
+    for key in opts.sets:
+        if key.split(".")[0] not in FLY_SET_KEYS:
+            raise ConfigError(where, "--set", f"a key under {', '.join(FLY_SET_KEYS)} (the rest of the flight's "
+                              f"scenario comes from its own options), got {key!r}")
     for name in opts.params:
         if not name or not all(c.isalnum() or c == "_" for c in name) or len(name) > 16:
             raise ConfigError(where, "--param", f"NAME=VALUE with a PX4 parameter name (A-Z, 0-9, _; at most "
@@ -153,6 +161,12 @@ def fly_scenario(opts: FlyOptions, vehicle_kind: str | None) -> dict:
                     "euler_deg": [0.0, 90.0 if vehicle_kind == "tailsitter" else 0.0, 0.0]},
         "controller": ctrl,
     }
+
+
+def parse_fly_scenario(opts: FlyOptions, table: dict):
+    """The flight's scenario from its table with ``--set`` applied (errors name the option)."""
+    from .scenario import parse_with_overrides
+    return parse_with_overrides(table, Path("vtol-sitl fly"), opts.sets, "vtol-sitl fly")
 
 
 class Flight:
@@ -369,8 +383,6 @@ def fly(opts: FlyOptions) -> int:
 
     from .px4.launcher import Px4Build, Px4Error, Px4Process
     from .runner import build, clear_outputs
-    from .scenario import parse_scenario
-
     check_options(opts)
     kind = vehicle_kind(opts.vehicle, "vtol-sitl fly --vehicle")
     if opts.autopilot == "builtin":
@@ -386,7 +398,7 @@ def fly(opts: FlyOptions) -> int:
             if name not in known:
                 raise ConfigError("vtol-sitl fly", "--param", f"a parameter of this PX4 build "
                                   f"({px4_build.etc / 'extras' / 'parameters.json.xz'}): it has no {name}")
-    sc = parse_scenario(fly_scenario(opts, kind), Path("vtol-sitl fly"))
+    sc = parse_fly_scenario(opts, fly_scenario(opts, kind))
     opts.out.mkdir(parents=True, exist_ok=True)
     clear_outputs(opts.out, OUTPUTS)
     _say(opts, f"{opts.vehicle} with PX4 ({px4_build.root}); compiling the physics if needed")

@@ -275,11 +275,12 @@ def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
 RUN_OUTPUTS = ("log.csv", "summary.json", "corridor.csv")
 
 
-def disturbances(sc: Scenario) -> "WindField | None":
+def disturbances(sc: Scenario, wingspan_m: float | None = None) -> "WindField | None":
     """The scenario's turbulence, gusts and shear as a :class:`sitl.disturbances.turbulence.WindField`
     (None: a steady wind), seeded from the run's seed (its own stream: the sensors' noise is not
     shifted by it).  The controllers know the mean wind only (``Vehicle.mean_wind_N``: a
-    controller that knew each gust would not be tested by it)."""
+    controller that knew each gust would not be tested by it).  ``wingspan_m``: the vehicle's,
+    for the angular components (None: linear only)."""
     d = sc.disturbances
     if not d.any:
         return None
@@ -287,7 +288,8 @@ def disturbances(sc: Scenario) -> "WindField | None":
     rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(7,)))
     wf = WindField(mean_ned_m_s=sc.wind_ned_m_s, sigma_m_s=d.sigma_m_s, scale_m=d.scale_m, intensity=d.intensity,
                    w20_m_s=d.w20_m_s, min_airspeed_m_s=d.min_airspeed_m_s, shear_alpha=d.shear_alpha,
-                   shear_ref_m=d.shear_ref_m, gusts=[Gust(*g) for g in d.gusts], rng=rng)
+                   shear_ref_m=d.shear_ref_m, gusts=[Gust(*g) for g in d.gusts], rng=rng,
+                   wingspan_m=wingspan_m if d.angular else None)
     return wf
 
 
@@ -338,7 +340,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
     per_log = sc.physics_rate_hz // sc.log_rate_hz
     chunk = per_log if source.period_steps is None else math.gcd(per_log, source.period_steps)
     extra = list(getattr(source, "log_columns", []))
-    wind = disturbances(sc)
+    wind = disturbances(sc, getattr(vehicle, "wingspan_m", None))
     if wind is not None:            # the air changes at least every turbulence grid step
         chunk = math.gcd(chunk, max(1, round(wind.grid_s * sc.physics_rate_hz)))
     faults = None
@@ -348,14 +350,17 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
         source.fault_schedule = faults          # a ground station's INJECT_FAILURE reaches the physics
     columns = (BASE_COLUMNS + [a.column for a in vehicle.actuators] + vehicle.rate_columns()
                + [f"cmd_{a.name}" for a in vehicle.actuators] + extra
-               + (["wind_n_m_s", "wind_e_m_s", "wind_d_m_s"] if wind is not None else []))
+               + (["wind_n_m_s", "wind_e_m_s", "wind_d_m_s"] if wind is not None else [])
+               + (["gust_p_rad_s", "gust_q_rad_s", "gust_r_rad_s"] if wind is not None and wind.angular else []))
     if wind is None:
         row = (lambda t_s, x, u: log_row(vehicle, t_s, x, u) + source.log_values()) if extra else \
             (lambda t_s, x, u: log_row(vehicle, t_s, x, u))
     else:
         def row(t_s, x, u):
-            return log_row(vehicle, t_s, x, u) + (source.log_values() if extra else []) + wind.last.tolist()
-        env_wind = vehicle.params[0][S.ENV_WIND:S.ENV_WIND + 3]
+            return (log_row(vehicle, t_s, x, u) + (source.log_values() if extra else []) + wind.last.tolist()
+                    + (wind.last_gust_B.tolist() if wind.angular else []))
+        # the physics' air slot: wind NED (ENV_WIND), then the air's angular velocity (ENV_GUST_W)
+        env_wind = vehicle.params[0][S.ENV_WIND:S.ENV_GUST_W + 3]
     open_ended = sc.controller_kind == "external" or getattr(source, "open_ended", False)
     if warn is not None and not open_ended:         # an autopilot's run is as long as it flies
         rows = sc.duration_s * sc.log_rate_hz
@@ -468,7 +473,8 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
             "final": final,
             "actuator_units": {a.name: a.unit for a in vehicle.actuators},
             "disturbances": _disturbance_summary(sc, wind),
-            "faults": faults.applied if faults is not None else [],
+            "faults": sorted((faults.applied if faults is not None else [])
+                             + getattr(getattr(source, "sensor_faults", None), "applied", []), key=lambda f: f["t_s"]),
             "source": stats,
         }
         if checks is not None:

@@ -63,6 +63,7 @@ class DisturbanceConfig:
     sigma_m_s: tuple[float, float, float] | None = None     # explicit intensities (u, v, w)
     scale_m: tuple[float, float, float] | None = None       # explicit scale lengths (u, v, w)
     min_airspeed_m_s: float = 5.0
+    angular: bool = True                            # the p, q, r components too
     gusts: tuple[tuple[float, float, float, tuple[float, float, float]], ...] = ()
     shear_alpha: float | None = None
     shear_ref_m: float = 10.0
@@ -120,10 +121,11 @@ class Scenario:
 
 _TOP = {"vehicle", "duration_s", "physics_rate_hz", "log_rate_hz", "seed", "environment",
         "initial", "controller", "criteria", "faults", "assert"}
-_FAULT = {"t_s", "unit", "type", "instance", "thrust_fraction", "position", "resistance_factor"}
+_FAULT = {"t_s", "unit", "type", "instance", "thrust_fraction", "position", "resistance_factor", "bias", "scale",
+          "sigma", "delay_s"}
 _ENV = {"gravity_m_s2", "air_density_kg_m3", "wind_ned_m_s", "home_alt_msl_m", "home_lat_deg", "home_lon_deg",
         "turbulence", "gust", "shear_alpha", "shear_ref_m"}
-_TURB = {"intensity", "w20_m_s", "sigma_m_s", "scale_m", "min_airspeed_m_s"}
+_TURB = {"intensity", "w20_m_s", "sigma_m_s", "scale_m", "min_airspeed_m_s", "angular"}
 _GUST = {"t0_s", "amplitude_m_s", "half_length_s", "direction_ned"}
 _INIT = {"position_ned_m", "euler_deg", "quaternion_wxyz", "velocity_ned_m_s", "rates_frd_rad_s",
          "on_ground", "actuators", "from_trim"}
@@ -212,31 +214,37 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     """Parse and validate a scenario TOML (see README, *Scenario keys*); ``overrides`` set dotted
     keys (``{"controller.speed_m_s": 20}``) before validation, as ``vtol-sitl run --set`` does."""
     path = Path(path)
-    raw = read_toml(path, "scenario")
+    return parse_with_overrides(read_toml(path, "scenario"), path, overrides, "vtol-sitl run")
+
+
+def parse_with_overrides(raw: dict[str, Any], path: Path, overrides: dict[str, Any] | None, command: str) -> Scenario:
+    """:func:`parse_scenario` of ``raw`` with dotted ``overrides`` set first; an error in an
+    overridden key names ``COMMAND --set KEY``."""
     for key, value in (overrides or {}).items():
         table = raw
         parts = key.split(".")
         for part in parts[:-1]:
             nxt = table.setdefault(part, {})
             if not isinstance(nxt, dict):
-                raise ConfigError("vtol-sitl run --set", key, f"a key inside a table, but {part!r} is a value")
+                raise ConfigError(f"{command} --set", key, f"a key inside a table, but {part!r} is a value")
             table = nxt
         table[parts[-1]] = value
     try:
         return parse_scenario(raw, path)
     except ConfigError as e:
-        if overrides and e.key in overrides:       # the value came from the command line: say so
-            raise ConfigError(f"vtol-sitl run --set {e.key}", "", e.expected) from None
+        hit = overrides and (e.key in overrides or e.key.split("[")[0].split(".")[0] in overrides)
+        if hit:       # the value came from the command line: say so
+            raise ConfigError(f"{command} --set {e.key}", "", e.expected) from None
         raise
 
 
-def parse_override(text: str) -> tuple[str, Any]:
+def parse_override(text: str, command: str = "vtol-sitl run") -> tuple[str, Any]:
     """``KEY=VALUE`` with a TOML value (``20``, ``[1, 2, 0]``, ``"hover"``; a bare word is a string)."""
     import tomllib
     key, sep, value = text.partition("=")
     key = key.strip()
     if not sep or not key or not all(p and all(c.isalnum() or c == "_" for c in p) for p in key.split(".")):
-        raise ConfigError("vtol-sitl run", "--set", f"KEY=VALUE with a dotted scenario key, got {text!r}")
+        raise ConfigError(command, "--set", f"KEY=VALUE with a dotted scenario key, got {text!r}")
     try:
         return key, tomllib.loads(f"v = {value}")["v"]
     except tomllib.TOMLDecodeError:
@@ -315,8 +323,14 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
         home[key] = env.number(key, default if from_env is None else from_env, lo, hi)
 
     disturbances = _disturbances(env)
+    faults = _faults(r)
+    for f in faults:
+        if f.unit.startswith("sensor_") and not external:
+            raise ConfigError(path, "faults.unit", f"a fault of the physics (motor, servo, battery) with this "
+                              f"controller: {f.unit} acts on the sensors an external autopilot reads (the "
+                              f"{kind} controller flies the true state)")
     return Scenario(
-        disturbances=disturbances, faults=_faults(r), checks=tuple(_checks(r)),
+        disturbances=disturbances, faults=faults, checks=tuple(_checks(r)),
         path=str(path), vehicle=vehicle, duration_s=duration, physics_rate_hz=phys,
         log_rate_hz=log, seed=r.integer("seed", 0, 0),
         gravity_m_s2=env.number("gravity_m_s2", 9.80665, 0.0, 100.0),
@@ -382,10 +396,10 @@ def _faults(r: _Reader) -> tuple:
         f.check_keys(_FAULT)
         unit = f.string("unit", None)
         if unit in SENSOR_UNITS:
-            raise f.err("unit", f"a fault of the physics ({', '.join(UNITS)}): sensor faults ({unit}) are not "
-                                "modelled yet")
+            out.append(_sensor_fault(f, unit))
+            continue
         if unit not in UNITS:
-            raise f.err("unit", f"one of {', '.join(UNITS)}, got {unit!r}")
+            raise f.err("unit", f"one of {', '.join(UNITS + SENSOR_UNITS)}, got {unit!r}")
         ftype = f.string("type", None)
         if ftype not in TYPES[unit]:
             raise f.err("type", f"for a {unit}: one of {', '.join(TYPES[unit])}, got {ftype!r}")
@@ -403,6 +417,32 @@ def _faults(r: _Reader) -> tuple:
         out.append(Fault(f.number("t_s", 0.0, 0.0), unit, ftype, inst, frac, f.number("position", None),
                          rfac))
     return tuple(sorted(out, key=lambda x: x.t_s))
+
+
+def _sensor_fault(f: _Reader, unit: str):
+    from .disturbances.faults import Fault
+    from .disturbances.sensor_faults import SENSOR_TYPES, check_sensor_fault
+    ftype = f.string("type", None)
+    if ftype not in SENSOR_TYPES:
+        raise f.err("type", f"for a {unit}: one of {', '.join(SENSOR_TYPES)}, got {ftype!r}")
+    for key in ("instance", "thrust_fraction", "position", "resistance_factor"):
+        if key in f.t:
+            raise f.err(key, f"not a key of a sensor fault (bias, scale, sigma, delay_s)")
+    bias = f.t.get("bias")
+    if bias is not None:
+        ok = (isinstance(bias, (int, float)) and not isinstance(bias, bool) and math.isfinite(bias)) or (
+            isinstance(bias, list) and all(isinstance(c, (int, float)) and not isinstance(c, bool)
+                                           and math.isfinite(c) for c in bias))
+        if not ok:
+            raise f.err("bias", f"a finite number or a list of them, got {bias!r}")
+        bias = float(bias) if not isinstance(bias, list) else tuple(float(c) for c in bias)
+    fault = Fault(f.number("t_s", 0.0, 0.0), unit, ftype, bias=bias, scale=f.number("scale", None, -1e6, 1e6),
+                  sigma=f.number("sigma", None, 0.0, 1e9), delay_s=f.number("delay_s", None, 0.0, 2.0))
+    why = check_sensor_fault(fault)
+    if why is not None:
+        key, _, expected = why.partition(": ")
+        raise f.err(key, expected)
+    return fault
 
 
 def _disturbances(env: _Reader) -> DisturbanceConfig:
@@ -435,7 +475,8 @@ def _disturbances(env: _Reader) -> DisturbanceConfig:
                       g.number("half_length_s", 1.0, 0.0, 1000.0, strict_lo=True), d))
     return DisturbanceConfig(
         intensity=intensity, w20_m_s=t.number("w20_m_s", None, 0.0, 100.0), sigma_m_s=sigma, scale_m=scale,
-        min_airspeed_m_s=t.number("min_airspeed_m_s", 5.0, 0.0, 100.0, strict_lo=True), gusts=tuple(gusts),
+        min_airspeed_m_s=t.number("min_airspeed_m_s", 5.0, 0.0, 100.0, strict_lo=True),
+        angular=t.boolean("angular", True), gusts=tuple(gusts),
         shear_alpha=env.number("shear_alpha", None, 0.0, 1.0), shear_ref_m=env.number("shear_ref_m", 10.0, 0.0, 1000.0,
                                                                                     strict_lo=True))
 

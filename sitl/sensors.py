@@ -340,9 +340,11 @@ class Gps:
     """
 
     def __init__(self, home: Home, dt: float, delay_s: float, exchange_period_s: float,
-                 stream: NormalStream | None):
+                 stream: NormalStream | None, max_extra_delay_s: float = 0.0):
         self.home = home
-        self.history: deque = deque(maxlen=round(delay_s / exchange_period_s) + 1)
+        self.period_s = exchange_period_s
+        self.delay_steps = round(delay_s / exchange_period_s)
+        self.history: deque = deque(maxlen=self.delay_steps + round(max_extra_delay_s / exchange_period_s) + 1)
         on = stream is not None
         self.stream = stream
         self.noise = np.vstack([noise_rows(dt, GPS_POS_NOISE_DENSITY, GPS_BIAS_RW, GPS_BIAS_TAU_S, 3, on),
@@ -352,11 +354,13 @@ class Gps:
         """The true position (m) and velocity (m/s), NED, at ``t_us``: six numbers."""
         self.history.append((t_us, pos_vel_ned))
 
-    def sample(self) -> GpsFix | None:
-        """The fix measured one delay ago (None until that much time has been recorded)."""
-        if len(self.history) < self.history.maxlen:
+    def sample(self, extra_delay_s: float = 0.0) -> GpsFix | None:
+        """The fix measured one delay (plus ``extra_delay_s``, a delayed-GPS fault, at most the
+        constructor's ``max_extra_delay_s``) ago; None until that much time has been recorded."""
+        back = min(self.delay_steps + round(extra_delay_s / self.period_s), self.history.maxlen - 1)
+        if len(self.history) <= back:
             return None
-        t_us, pv = self.history[0]
+        t_us, pv = self.history[len(self.history) - 1 - back]
         if self.stream is not None:
             v = np.array(pv, dtype=float)
             st = self.stream

@@ -174,12 +174,19 @@ class Gcs:
                 self.inbox.extend(m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
             except mavlink.MAVError:
                 pass
-        raise AssertionError(f"no {mtype} within {timeout_s} s")
+        raise AssertionError(f"no {mtype} within {timeout_s} s (t_sim {self.t_sim:.2f} s; got {[m.get_type() for m in self.inbox][-12:]}, {len(self.raw_in)} datagrams)")
 
     def command(self, cmd: int, *p, timeout_s: float = 5.0):
+        """COMMAND_LONG, sent again (confirmation 1, 2, ...) while no ack comes within 1 s, as
+        MAVSDK's command sender does: on a loaded machine a datagram can be lost on loopback."""
         p = tuple(p) + (0.0,) * (7 - len(p))
-        self.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p))
-        return self.expect("COMMAND_ACK", lambda m: m.command == cmd, timeout_s)
+        for confirmation in range(round(timeout_s)):
+            self.send(mavlink.MAVLink_command_long_message(1, 1, cmd, confirmation, *p))
+            try:
+                return self.expect("COMMAND_ACK", lambda m: m.command == cmd, 1.0)
+            except AssertionError:
+                continue
+        raise AssertionError(f"no COMMAND_ACK within {timeout_s} s (t_sim {self.t_sim:.2f} s)")
 
     def wait_sim(self, t_s: float, timeout_s: float = 30.0) -> None:
         t_end = time.monotonic() + timeout_s

@@ -155,11 +155,12 @@ class Bridge:
         noise = ctrl.pop("noise", ALL_SENSORS)
         env = ctrl.pop("environment", {})
         vehicle = ctrl.pop("vehicle", "tailsitter")
+        faults = ctrl.pop("faults", [])
         controller = {"kind": "external", "port": self.port, "reply_timeout_s": 0.5, "max_timeouts": 3,
                       "connect_timeout_s": 10.0, "noise": {k: k in noise for k in ALL_SENSORS}}
         controller.update(ctrl)
         raw = {"vehicle": vehicle, "duration_s": duration, "seed": seed, "initial": initial,
-               "controller": controller, "environment": env}
+               "controller": controller, "environment": env, "faults": faults}
         self.sc = parse_scenario(raw, tmp_path / "bridge.toml")
         self.out = tmp_path / out
         self.result = None
@@ -741,15 +742,21 @@ def test_run_the_autopilot_never_flew_is_a_failure_and_freewheel_keeps_its_pace(
     assert 0.97 * 124 * 0.002 < arrivals[-1] - arrivals[0] < 3.0 * 124 * 0.002
 
 
-def test_silent_peer_fails_within_the_timeout(tmp_path, capsys):
+def _bridge_cli(out: Path) -> tuple[threading.Thread, dict, Peer]:
+    """``vtol-sitl bridge`` (0.2 s reply timeout, 3 of them fail it) in a thread, its peer connected;
+    the exit code lands in the dict under "rc"."""
     port = free_tcp_port()
-    out = tmp_path / "silent"
-    code = {}
+    code: dict = {}
     th = threading.Thread(target=lambda: code.setdefault("rc", main(
         ["bridge", "--port", str(port), "--max-speed", "--duration", "10", "--reply-timeout", "0.2",
          "--max-timeouts", "3", "--out", str(out), "--quiet"])), daemon=True)
     th.start()
-    peer = Peer.tcp(port)
+    return th, code, Peer.tcp(port)
+
+
+def test_silent_peer_fails_within_the_timeout(tmp_path, capsys):
+    out = tmp_path / "silent"
+    th, code, peer = _bridge_cli(out)
     try:
         assert reply_all(peer, n_max=20) == 20
         t0 = time.monotonic()
@@ -766,6 +773,29 @@ def test_silent_peer_fails_within_the_timeout(tmp_path, capsys):
     assert s["exit_code"] == 1 and s["source"]["reply_timeouts"] == 3 and (out / "log.csv").stat().st_size > 0
     step = f"exchange {s['source']['exchanges']} (t = {s['simulated_s']:.3f} s"
     assert "run failed" in err and "no HIL_ACTUATOR_CONTROLS" in err and step in err
+
+
+def test_a_peer_that_answers_only_now_and_then_fails_too(tmp_path, capsys):
+    """Every other HIL_SENSOR unanswered: never two timeouts in a row, but three within 250
+    exchanges fail the run (an autopilot answering now and then would crawl for ever)."""
+    out = tmp_path / "sparse"
+    th, code, peer = _bridge_cli(out)
+    n = 0
+    try:
+        assert reply_all(peer, n_max=20) == 20
+        for m in peer.messages(timeout_s=10.0):
+            if m.get_type() == "HIL_SENSOR":
+                n += 1
+                if n % 2 == 0:
+                    peer.controls(m.time_usec, [0.0] * 16, armed=False)
+    finally:
+        peer.close()
+    th.join(DEADLINE_S)
+    assert not th.is_alive()
+    assert code["rc"] == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert s["source"]["reply_timeouts"] == 3 and n <= 6
+    assert "answers only now and then" in s["message"] and "3 of the last 5 exchanges" in s["message"]
 
 
 def test_shipped_px4_mission_runs_in_lockstep(tmp_path):

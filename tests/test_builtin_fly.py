@@ -70,3 +70,35 @@ def test_an_unknown_builtin_parameter_is_a_user_error(tmp_path):
                        timeout=300)
     assert p.returncode == 2
     assert "NOPE" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_a_flight_takes_checks_and_faults_from_set(tmp_path):
+    """``fly --set``: the flight is judged by ``[[assert]]`` checks too (one met, one missed: exit 1,
+    the missed one named), and a physics fault from ``faults`` reaches it (a sagging pack, in the
+    summary's faults at its time)."""
+    code, s, text = _fly(tmp_path, "tailsitter", "--script", "missions/vtol_takeoff_transition_rtl.py",
+                         "--set", 'assert=[{kind = "landed_within", point_ne_m = [0, 0], radius_m = 5},'
+                                  ' {kind = "max_roll_deg", limit = 0.5}]',
+                         "--set", 'faults=[{t_s = 5, unit = "battery", type = "wrong", resistance_factor = 1.5}]')
+    assert code == 1, text[-3000:]
+    checks = {c["name"]: c for c in s["checks"]}
+    assert len(checks) == 2
+    landed = next(c for c in checks.values() if c["kind"] == "landed_within")
+    roll = next(c for c in checks.values() if c["kind"] == "max_roll_deg")
+    assert landed["ok"] and landed["value"] < 5.0
+    assert not roll["ok"] and roll["value"] > 0.5               # it banks in its fixed-wing turns
+    assert roll["name"] in s["message"] and landed["name"] not in s["message"]
+    assert s["mission"]["ok"]                                    # the script's own criteria still met
+    assert s["faults"] == [{"t_s": 5.0, "fault": "battery internal resistance x1.5"}]
+
+
+def test_set_outside_the_flights_keys_is_a_user_error(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "fly", "--autopilot", "builtin", "--set",
+                        "controller.kind=open_loop", "--out", str(tmp_path / "o"), "--duration", "1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2
+    assert "--set" in p.stderr and "environment, faults, assert" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "fly", "--autopilot", "builtin", "--set",
+                        'faults=[{unit = "sensor_gps", type = "off"}]', "--out", str(tmp_path / "o"),
+                        "--duration", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "vtol-sitl fly --set faults" in p.stderr and "true state" in p.stderr

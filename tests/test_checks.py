@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sitl.runner import run_scenario
@@ -78,7 +79,7 @@ def test_a_degraded_motor_and_a_jammed_servo_reach_the_physics(tmp_path):
     ({"assert": [{"kind": "reach", "radius_m": 1.0, "by_s": 2.0}]}, "assert[0].point_ned_m"),
     ({"assert": [{"kind": "vtol_state", "state": "HOVER", "by_s": 2.0}]}, "assert[0].state"),
     ({"faults": [{"unit": "motor", "type": "off"}]}, "faults[0].instance"),
-    ({"faults": [{"unit": "sensor_gps", "type": "off"}]}, "faults[0].unit"),
+    ({"faults": [{"unit": "sensor_gps", "type": "off"}]}, "faults.unit"),     # an open loop reads no sensors
     ({"faults": [{"unit": "motor", "type": "stuck", "instance": "motor_left"}]}, "faults[0].type"),
 ])
 def test_bad_checks_and_faults_are_named(bad, key):
@@ -95,3 +96,25 @@ def test_a_fault_on_an_actuator_the_vehicle_lacks_is_exit_2(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 2 and "faults[0].instance" in p.stderr and "motor_left" in p.stderr
     assert "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("euler_deg, bank_deg", [
+    ((0.0, 90.0, 0.0), 0.0),          # a tailsitter on its tail: Euler's roll is undefined, its wing is level
+    ((0.0, 90.0, 40.0), 0.0),         # ... facing any way
+    ((20.0, 0.0, 0.0), 20.0),         # level flight: Euler's roll
+    ((-20.0, 30.0, 70.0), math.degrees(math.asin(math.sin(math.radians(20)) * math.cos(math.radians(30))))),
+])
+def test_max_roll_is_the_wings_bank_defined_at_any_pitch(euler_deg, bank_deg):
+    from sitl.ci.checks import CheckMonitor, parse_checks
+    from sitl.runner import BASE_COLUMNS
+    from vehicle_models.frames import euler_to_quat
+    q = euler_to_quat(*np.radians(euler_deg))
+    row = [0.0] * len(BASE_COLUMNS)
+    c = {n: i for i, n in enumerate(BASE_COLUMNS)}
+    row[c["qw"]:c["qz"] + 1] = list(q)
+    row[c["roll_deg"]] = 180.0          # what ZYX Euler angles may give at 90 deg of pitch
+    checks = CheckMonitor(parse_checks([{"kind": "max_roll_deg", "limit": 10.0}], "x.toml"), BASE_COLUMNS, "x.toml")
+    checks.update(row)
+    (r,) = checks.results()
+    assert r["value"] == pytest.approx(abs(bank_deg), abs=1e-3)
+    assert r["ok"] == (abs(bank_deg) <= 10.0)

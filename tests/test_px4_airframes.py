@@ -38,7 +38,8 @@ def _hil_state(vehicle, x):
                         vehicle.control_map.board_q_BA)
     out = vehicle.outputs(0.0, x, vehicle.command_vector({}))
     buf = np.zeros(mav.TX_BYTES, np.uint8)
-    n, _ = _exchange_frames(4000, x, out, suite.data, np.zeros(0), 0, buf, 0, 1, 1, 47.0, 8.0, True)
+    from sitl.disturbances.sensor_faults import table
+    n, _ = _exchange_frames(4000, x, out, suite.data, table(1), np.zeros(0), 0, buf, 0, 1, 1, 47.0, 8.0, True)
     m = mavlink.MAVLink(None)
     msgs = m.parse_buffer(buf[:n].tobytes())
     state = [msg for msg in msgs if msg.get_type() == "HIL_STATE_QUATERNION"][0]

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from sitl.fly import FlyOptions, fly
+from sitl.scenario import parse_override
 from sitl.px4.launcher import find_build
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,3 +135,22 @@ def test_fly_rejects_bad_input_before_starting(tmp_path, capsys):
         code = main(["fly", "--px4-build", str(BUILD.root), "--out", str(tmp_path / "o")] + argv)
         err = capsys.readouterr().err
         assert code == 2 and expect in err and "Traceback" not in err, (argv, err)
+
+
+def test_px4_sees_the_bridges_gps_loss_and_its_return(tmp_path):
+    """A GPS that is off from 30 s to 40 s (``[[faults]]``, through ``fly --set``): PX4's last 3D fix
+    is the one measured before 30 s, it reports no fix after (its own GPS timeout), and a fix again
+    once the GPS is back."""
+    faults = ('faults=[{t_s = 30, unit = "sensor_gps", type = "off"}, '
+              '{t_s = 40, unit = "sensor_gps", type = "ok"}]')
+    code, s, opts = _fly(tmp_path, "tailsitter", script=ROOT / "tests" / "px4_gps_probe.py", duration_s=60.0,
+                         sets=dict([parse_override(faults)]))
+    log = (opts.out / "script.log").read_text()
+    assert code == 0, log[-2000:]
+    seen = json.loads(log.strip().splitlines()[-1])
+    assert seen["fix_s"] < 30.0
+    # PX4 stamps a fix when it receives it: the last one is the bridge's 10 Hz fix of 29.9 s
+    assert seen["last_fix_s"] == pytest.approx(29.9, abs=0.01)
+    assert 30.0 < seen["lost_s"] < 33.0                 # PX4's GPS timeout: within a few 10 Hz fixes
+    assert 40.0 - 1e-6 <= seen["back_s"] < 42.0         # the first fix sent at 40 s (or soon after)
+    assert [f["t_s"] for f in s["faults"]] == [30.0, 40.0]

@@ -127,3 +127,49 @@ def test_the_shipped_suite_covers_every_shipped_mission():
         for vehicle in ("tailsitter", "tiltwing"):
             assert any(c.file.name == script and c.vehicle == vehicle and c.autopilot == "builtin"
                        for c in suite.cases), (script, vehicle)
+
+
+def test_case_checks_and_faults_add_to_a_cases_own(tmp_path):
+    """``[[case.assert]]`` / ``[[case.faults]]``: a scenario case keeps its file's checks and gains
+    these (run, judged: the added one missed, the file's met); a mission case passes them to
+    ``fly --set`` (its command, checked without flying)."""
+    f = tmp_path / "s.toml"
+    f.write_text(f'''
+[[case]]
+name = "hover"
+scenario = "{MISSIONS / 'tailsitter_hover.toml'}"
+[case.set]
+duration_s = 2.0
+[[case.assert]]
+kind = "altitude_band"
+min_m = 1000
+max_m = 2000
+[[case]]
+name = "gps_loss"
+mission = "{MISSIONS / 'vtol_takeoff_transition_rtl.py'}"
+autopilot = "px4"
+[[case.faults]]
+t_s = 30
+unit = "sensor_gps"
+type = "off"
+[[case.assert]]
+kind = "landed_within"
+point_ne_m = [0, 0]
+radius_m = 10
+''')
+    suite = load_suite(f)
+    from sitl.ci.suite import command
+    cmd = command(suite.cases[1], tmp_path / "o", 3)
+    sets = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--set"]
+    assert sets == ['assert=[{kind = "landed_within", point_ne_m = [0, 0], radius_m = 10}]',
+                    'faults=[{t_s = 30, unit = "sensor_gps", type = "off"}]']
+    assert cmd[cmd.index("fly") + 1:].count("--set") == 2
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "test", str(f), "--case", "hover", "--out", str(out),
+                        "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 1, p.stdout + p.stderr
+    checks = json.loads((out / "hover" / "summary.json").read_text())["checks"]
+    added = [c for c in checks if c["kind"] == "altitude_band" and c["limit"] == [1000, 2000]]
+    assert len(added) == 1 and not added[0]["ok"]
+    own = [c for c in checks if c not in added]
+    assert own and all(c["ok"] for c in own)

@@ -122,14 +122,17 @@ def _drift(rate: int, out) -> np.ndarray:
     assert res.exit_code == 0, res.message
     with open(out / "log.csv") as f:
         rows = list(csv.DictReader(f))
-    return np.array([[float(r["wind_n_m_s"]), float(r["wind_e_m_s"]), float(r["wind_d_m_s"])] for r in rows])
+    return np.array([[float(r[k]) for k in ("wind_n_m_s", "wind_e_m_s", "wind_d_m_s", "gust_p_rad_s", "gust_q_rad_s",
+                                            "gust_r_rad_s")] for r in rows])
 
 
 def test_in_the_runner_the_same_turbulence_at_500_hz_and_1_khz(tmp_path):
     w1 = _drift(1000, tmp_path / "a")
     w2 = _drift(500, tmp_path / "b")
     assert w1.shape == w2.shape
-    assert np.abs(w1 - w2).max() < 0.05              # the same realisation (airspeeds within a 2 % cell)
+    assert np.abs(w1[:, :3] - w2[:, :3]).max() < 0.05   # the same realisation (airspeeds within a 2 % cell)
+    assert np.abs(w1[:, 3:] - w2[:, 3:]).max() < 0.05 * np.abs(w1[:, 3:]).max()     # the angular ones too
+    assert w1[:, 3].std() > 0.1                          # rad/s: they are there
     for w in (w1, w2):
         f, p = welch(w[:, 2], fs=50.0, nperseg=2048)
         band = (f >= 0.3) & (f < 2.0)
@@ -160,3 +163,63 @@ def test_tailsitter_hover_forward_hover_in_moderate_turbulence_meets_its_criteri
     res = run_scenario(sc, tmp_path)
     assert res.exit_code == 0, res.message
     assert res.summary["source"]["altitude_lost_m"] <= 5.0
+
+
+B = 1.0                 # wingspan, m
+
+
+@pytest.fixture(scope="module")
+def angular():
+    wf = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(5), grid_s=GRID, wingspan_m=B)
+    lin, ang = [], []
+    for k in range(200_000):
+        lin.append(wf.update(k * GRID, 50.0, V))
+        ang.append(wf.last_gust_B.copy())
+    return wf, np.array(lin), np.array(ang)
+
+
+def test_angular_components_are_mil_f_8785c(angular):
+    """p: its variance (closed form) and time constant 4b/(pi V); q, r: the spectra of the vertical
+    and lateral gradients, (omega/V)^2 / (1 + (k b omega / (pi V))^2) times Phi_w, Phi_v (k = 4, 3),
+    and their signs, q = -dw/dx, r = +dv/dx."""
+    wf, lin, ang = angular
+    sw, lw = SIGMA[2], SCALE[2]
+    sigma_p = sw * math.sqrt(0.8 * math.pi ** 2 / (8.0 * B * lw) * (math.pi * lw / (4.0 * B)) ** (1.0 / 3.0))
+    assert ang[:, 0].std() == pytest.approx(sigma_p, rel=0.06)
+    p0 = ang[:, 0] - ang[:, 0].mean()
+    tau_p = 4.0 * B / (math.pi * V)
+    lag = round(tau_p / GRID)
+    assert np.dot(p0[:-lag], p0[lag:]) / np.dot(p0, p0) == pytest.approx(math.exp(-lag * GRID / tau_p), abs=0.05)
+    for k, kb, comp in ((1, 4.0, 2), (2, 3.0, 1)):
+        f, p = welch(ang[:, k], fs=1.0 / GRID, nperseg=4096)
+        om = 2.0 * math.pi * f
+        ana = (om / V) ** 2 / (1.0 + (kb * B * om / (math.pi * V)) ** 2) * phi_v(om, SIGMA[comp], SCALE[comp], V)
+        for f0, f1 in ((0.3, 1.0), (1.0, 4.0), (4.0, 10.0)):
+            band = (f >= f0) & (f < f1)
+            assert (p / (2.0 * math.pi))[band].mean() == pytest.approx(ana[band].mean(), rel=0.15), (k, f0)
+    assert np.corrcoef(ang[:, 1], -np.gradient(lin[:, 2], GRID))[0, 1] > 0.2
+    assert np.corrcoef(ang[:, 2], np.gradient(lin[:, 1], GRID))[0, 1] > 0.2
+
+
+@pytest.mark.parametrize("name", ["tailsitter", "tiltwing"])
+def test_the_air_turning_is_the_body_turning_the_other_way(name):
+    """Aerodynamically an angular gust is the body rate's negative: the wrench at rest in a rotating
+    air equals the wrench of a body rotating the other way in still air (forces and moments)."""
+    import importlib
+
+    from vehicle_models import load_vehicle
+    from vehicle_models import state as S
+    v = load_vehicle(name)
+    wrench = importlib.import_module(f"vehicle_models.{name}")._wrench
+    x = v.initial_state((0.0, 0.0, -50.0), velocity_N=(15.0, 0.0, 0.0))      # level, 15 m/s, wings level
+    u = v.command_vector({})
+    g = np.array([0.3, -0.2, 0.25])
+    v.params[0][S.ENV_GUST_W:S.ENV_GUST_W + 3] = g
+    a = np.array(wrench(x, u, v.params, np.zeros_like(x))[:6])
+    v.params[0][S.ENV_GUST_W:S.ENV_GUST_W + 3] = 0.0
+    x2 = x.copy()
+    x2[S.I_W0:S.I_W0 + 3] = -g
+    b = np.array(wrench(x2, u, v.params, np.zeros_like(x))[:6])
+    c = np.array(wrench(x, u, v.params, np.zeros_like(x))[:6])
+    assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
+    assert np.abs(a[3:] - c[3:]).max() > 1e-3          # N m: the gust's moment is there

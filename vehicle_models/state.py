@@ -33,8 +33,10 @@ I_ACT0 = 15
 ENV_G = 0          # gravity, m/s^2 (down)
 ENV_RHO = 1        # air density override, kg/m^3; negative: ISA at the vehicle's altitude
 ENV_WIND = 2       # 2..4 wind velocity, NED, m/s
-ENV_ALT0 = 5       # altitude MSL of the NED origin (home), m
-ENV_N = 6
+ENV_GUST_W = 5     # 5..7 angular velocity of the air (angular turbulence), body FRD, rad/s: the
+                   # aerodynamics see the body rates relative to it, w_B - w_gust_B
+ENV_ALT0 = 8       # altitude MSL of the NED origin (home), m
+ENV_N = 9
 
 # outputs(t, x, u, params) slots
 OUT_SF_B = 0       # 0..2 specific force at the reference point (the IMU), body FRD, m/s^2:

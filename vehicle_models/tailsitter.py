@@ -78,7 +78,10 @@ def _wrench(x, u, params, dx):
     """
     p, seg, table, pts = params
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    w0, w1, w2 = x[S.I_W0], x[S.I_W0 + 1], x[S.I_W0 + 2]
+    # the body's rates relative to the air (angular turbulence): everything below is aerodynamic
+    w0 = x[S.I_W0] - p[S.ENV_GUST_W]
+    w1 = x[S.I_W0 + 1] - p[S.ENV_GUST_W + 1]
+    w2 = x[S.I_W0 + 2] - p[S.ENV_GUST_W + 2]
     rho = p[S.ENV_RHO]
     if rho < 0.0:
         rho = isa(p[S.ENV_ALT0] - x[2])[2]
@@ -248,6 +251,16 @@ class Tailsitter(Vehicle):
     derivatives_into = derivatives_into
     step_n_impl = step_n
     outputs_impl = outputs
+
+    @property
+    def wingspan_m(self) -> float:
+        """Tip to tip of the strips: ``2 max(|y| + |e_s . y_B| span / 2)`` (span = area / chord along
+        the span axis ``e_s = e_n x e_c``: a fin's height does not count), m."""
+        seg = self.params[1]
+        ec, en = seg[:, aero.SEG_EC:aero.SEG_EC + 3], seg[:, aero.SEG_EN:aero.SEG_EN + 3]
+        es_y = np.abs(np.cross(en, ec)[:, 1])
+        half = np.abs(seg[:, aero.SEG_R + 1]) + 0.5 * es_y * seg[:, aero.SEG_AREA] / seg[:, aero.SEG_CHORD]
+        return float(2.0 * half.max())
 
     def __init__(self, path: str | Path = DEFAULT_FILE):
         r = ParamReader(path)

@@ -264,7 +264,10 @@ def _wrench(x, u, params, dx):
     """
     p, pan, naca, apc, pts = params
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    w0, w1, w2 = x[10], x[11], x[12]
+    # the body's rates relative to the air (angular turbulence): the rates below are aerodynamic only
+    w0 = x[10] - p[S.ENV_GUST_W]
+    w1 = x[11] - p[S.ENV_GUST_W + 1]
+    w2 = x[12] - p[S.ENV_GUST_W + 2]
     rho = p[S.ENV_RHO]
     if rho < 0.0:
         rho = isa(p[S.ENV_ALT0] - x[2])[2]
@@ -663,6 +666,13 @@ class Tiltwing(Vehicle):
     derivatives_into = derivatives_into
     step_n_impl = step_n
     outputs_impl = outputs
+
+    @property
+    def wingspan_m(self) -> float:
+        """Tip to tip of the panels: ``2 max(|y| + span / 2)`` (span = area / chord), m."""
+        pan = self.params[1]
+        half = np.abs(pan[:, C_R + 1]) + 0.5 * pan[:, C_AREA] / pan[:, C_CHORD]
+        return float(2.0 * half.max())
 
     def __init__(self, path: str | Path = DEFAULT_FILE):
         r = ParamReader(path)

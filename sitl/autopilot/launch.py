@@ -11,7 +11,7 @@ from pathlib import Path
 
 from vehicle_models import ConfigError
 
-from ..fly import OUTPUTS, Flight, FlyOptions, _finish, _say, fly_scenario, run_flight
+from ..fly import OUTPUTS, Flight, FlyOptions, _finish, _say, fly_scenario, parse_fly_scenario, run_flight
 from .endpoint import Endpoint, EndpointConfig, parse_mavlink_url
 from .params import ParamTable, vehicle_overrides
 from .source import BuiltinAutopilot
@@ -64,12 +64,11 @@ def _params(opts: FlyOptions, vehicle) -> ParamTable:
 def fly_builtin(opts: FlyOptions, kind: str) -> int:
     """One flight with the built-in autopilot; returns the exit code (:mod:`sitl.fly`)."""
     from ..runner import build, clear_outputs
-    from ..scenario import parse_scenario
 
     table = fly_scenario(opts, kind)
     table["controller"] = {"kind": "open_loop"}       # the source is replaced below
     table["duration_s"] = (opts.duration_s if opts.duration_s is not None else 86400.0) + 5.0
-    sc = parse_scenario(table, Path("vtol-sitl fly"))
+    sc = parse_fly_scenario(opts, table)
     opts.out.mkdir(parents=True, exist_ok=True)
     clear_outputs(opts.out, OUTPUTS)
     _say(opts, f"{opts.vehicle} with the built-in autopilot; compiling the physics and gain tables if needed")

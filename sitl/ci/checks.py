@@ -10,8 +10,11 @@ Kinds (times in simulated seconds; a window ``from_s``..``to_s`` defaults to the
   before ``by_s``;
 * ``landed_within``: at the end of the run, at rest on the ground (vertical speed under 0.3 m/s and
   within 0.5 m of the lowest height seen) within ``radius_m`` of ``point_ne_m``;
-* ``max_roll_deg``, ``max_pitch_deg``: ``|roll|``, ``|pitch - pitch_ref_deg|`` at most ``limit`` over the
-  window; ``max_rate_deg_s``: the body rate's norm;
+* ``max_roll_deg``, ``max_pitch_deg``: ``|bank|``, ``|pitch - pitch_ref_deg|`` at most ``limit`` over the
+  window, where the bank is the wing's span axis out of the horizontal, ``asin(y_B . d_N)``
+  (``asin(sin(roll) cos(pitch))``: Euler's roll when level, and defined where Euler's is not, as
+  for a tailsitter standing or hovering at 90 deg of pitch), and the pitch Euler's,
+  ``asin(-x_B . d_N)``; ``max_rate_deg_s``: the body rate's norm;
 * ``max_sideslip_deg``: ``|beta|`` while the airspeed is over 5 m/s;
 * ``vtol_state``: the built-in autopilot's VTOL state (``FW``, ``MC``) reached before ``by_s``;
 * ``energy_budget``: at most ``max_mAh`` drawn from the pack.
@@ -95,7 +98,7 @@ def _default_name(kind: str, s: dict) -> str:
         "altitude_band": lambda: f"height in {s['min_m']:g}..{s['max_m']:g} m{w}",
         "reach": lambda: f"within {s['radius_m']:g} m of {s['point_ned_m']} by {s['by_s']:g} s",
         "landed_within": lambda: f"landed within {s['radius_m']:g} m of {s['point_ne_m']}",
-        "max_roll_deg": lambda: f"roll at most {s['limit']:g} deg{w}",
+        "max_roll_deg": lambda: f"bank at most {s['limit']:g} deg{w}",
         "max_pitch_deg": lambda: f"pitch within {s['limit']:g} deg of {s.get('pitch_ref_deg', 0):g}{w}",
         "max_rate_deg_s": lambda: f"body rate at most {s['limit']:g} deg/s{w}",
         "max_sideslip_deg": lambda: f"sideslip at most {s['limit']:g} deg{w}",
@@ -147,8 +150,10 @@ class CheckMonitor:
             elif k in ("max_roll_deg", "max_pitch_deg", "max_rate_deg_s", "max_sideslip_deg"):
                 if not ch.window(t):
                     continue
-                if k == "max_roll_deg":
-                    v = abs(row[c["roll_deg"]])
+                if k == "max_roll_deg":       # bank = asin(R_NB[2, 1]), R_NB[2, 1] = 2 (y z + w x)
+                    qw, qx, qy, qz = row[c["qw"]], row[c["qx"]], row[c["qy"]], row[c["qz"]]
+                    v = math.degrees(math.asin(max(-1.0, min(1.0, 2.0 * (qy * qz + qw * qx)))))
+                    v = abs(v)
                 elif k == "max_pitch_deg":
                     v = abs(row[c["pitch_deg"]] - s.get("pitch_ref_deg", 0.0))
                 elif k == "max_rate_deg_s":

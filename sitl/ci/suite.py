@@ -22,6 +22,15 @@ A suite file::
     vehicle = "tiltwing"
     autopilot = "builtin"                          # or "px4" (skipped, with the reason, without a build)
     speed_factor = 0                               # 0: as fast as it goes (the default)
+    [case.set]                                     # a flight's: environment.*, faults, assert (fly --set)
+    "environment.wind_ned_m_s" = [0, 4, 0]
+    [[case.assert]]                                # checks added to the case's own (docs/ci.md)
+    kind = "max_roll_deg"
+    limit = 45
+    [[case.faults]]                                # faults added to the case's own
+    t_s = 60
+    unit = "sensor_gps"
+    type = "off"
 
 Every case and repeat is a child process (``vtol-sitl run`` or ``vtol-sitl fly``) in its own
 session: at its limit it is sent SIGINT (it writes its log and summary and stops its own children),
@@ -50,7 +59,7 @@ from vehicle_models.errors import read_toml
 from .checks import SUMMARY_FIGURES
 
 CASE_KEYS = {"name", "scenario", "mission", "vehicle", "autopilot", "speed_factor", "timeout_s", "repeat", "set",
-             "params"}
+             "params", "assert", "faults"}
 SUITE_KEYS = {"name", "timeout_s", "repeat"}
 GRACE_S = 20.0
 
@@ -126,8 +135,21 @@ def load_suite(path: str | Path) -> Suite:
         sets = c.get("set", {})
         if not isinstance(sets, dict):
             raise ConfigError(path, f"{where}.set", "a table of dotted key = value")
-        if sets and kind != "scenario":
-            raise ConfigError(path, f"{where}.set", "only with scenario = (a mission's autopilot takes params)")
+        if kind == "mission":
+            from ..fly import FLY_SET_KEYS
+            for k in sets:
+                if k.split(".")[0] not in FLY_SET_KEYS:
+                    raise ConfigError(path, f"{where}.set", f"for a mission, keys under {', '.join(FLY_SET_KEYS)} "
+                                      f"(its autopilot takes params), got {k!r}")
+        sets = dict(sets)
+        for extra in ("assert", "faults"):      # [[case.assert]], [[case.faults]]: added to the case's own
+            more = c.get(extra)
+            if more is None:
+                continue
+            if not isinstance(more, list) or not all(isinstance(t, dict) for t in more):
+                raise ConfigError(path, f"{where}.{extra}", f"an array of tables ([[case.{extra}]])")
+            own = read_toml(f, "scenario").get(extra, []) if kind == "scenario" else []
+            sets[extra] = list(sets.get(extra, own)) + more
         params = c.get("params", {})
         if not isinstance(params, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                                    for v in params.values()):
@@ -187,10 +209,13 @@ def command(case: Case, out: Path, instance: int) -> list[str]:
         for k, v in case.overrides.items():
             cmd += ["--set", f"{k}={_toml_value(v)}"]
         return cmd
+    cmd = cli + ["fly"]
+    for k, v in case.overrides.items():
+        cmd += ["--set", f"{k}={_toml_value(v)}"]
     flag = "--mission" if case.file.suffix == ".plan" else "--script"
     pace = ["--max-speed"] if case.speed_factor == 0 else ["--speed-factor", f"{case.speed_factor:g}"]
-    cmd = cli + ["fly", "--vehicle", case.vehicle, "--autopilot", case.autopilot, flag, str(case.file),
-                 "--instance", str(instance), "--out", str(out), "--quiet", *pace]
+    cmd += ["--vehicle", case.vehicle, "--autopilot", case.autopilot, flag, str(case.file),
+            "--instance", str(instance), "--out", str(out), "--quiet", *pace]
     for k, v in case.params.items():
         cmd += ["--param", f"{k}={v:g}"]
     if case.autopilot == "px4":

@@ -12,8 +12,9 @@ Actuators (the commands on their way to the physics, every chunk of physics step
 * ``unit = "battery"``: ``"wrong"`` with ``resistance_factor`` k (sag: the pack's internal resistance
   times k, its voltage drops under load by k times as much), ``"off"`` (every motor stops), ``"ok"``.
 
-Sensor units (``sensor_gyro``, ..., ``sensor_airspeed``, ``sensor_gps``) are PX4 bridge faults: not
-yet modelled, refused at load with that message.
+Sensors (``sensor_accel``, ``sensor_gyro``, ``sensor_mag``, ``sensor_baro``, ``sensor_airspeed``,
+``sensor_gps``: off, stuck, wrong, garbage, delayed, ok) act on what the autopilot bridge sends
+(:mod:`sitl.disturbances.sensor_faults`); this schedule leaves them alone.
 """
 from __future__ import annotations
 
@@ -37,9 +38,18 @@ class Fault:
     thrust_fraction: float | None = None
     position: float | None = None
     resistance_factor: float | None = None
+    bias: float | tuple[float, ...] | None = None       # sensor units (sensor_faults)
+    scale: float | None = None
+    sigma: float | None = None
+    delay_s: float | None = None
 
     def describe(self) -> str:
         what = {"off": "off", "stuck": "stuck", "ok": "restored"}.get(self.type)
+        if self.unit.startswith("sensor_") and what is None:
+            what = (f"delayed {self.delay_s:g} s" if self.type == "delayed" else
+                    f"garbage (sigma {self.sigma:g})" if self.type == "garbage" else
+                    "wrong (" + ", ".join(p for p in (f"scale {self.scale:g}" if self.scale is not None else "",
+                                                      f"bias {self.bias}" if self.bias is not None else "") if p) + ")")
         if what is None:
             what = (f"at {100 * self.thrust_fraction:.0f} % thrust" if self.unit == "motor" else
                     f"jammed at {self.position:g}" if self.unit == "servo" else
@@ -51,7 +61,7 @@ class FaultSchedule:
     """The scenario's faults against one vehicle: :meth:`apply` gives the commands the physics gets."""
 
     def __init__(self, faults: tuple[Fault, ...], vehicle):
-        self.faults = sorted(faults, key=lambda f: f.t_s)
+        self.faults = sorted((f for f in faults if f.unit in UNITS), key=lambda f: f.t_s)
         self.vehicle = vehicle
         names = [a.name for a in vehicle.actuators]
         self.index = {n: i for i, n in enumerate(names)}

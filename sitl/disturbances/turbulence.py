@@ -26,6 +26,23 @@ Airspeed floor: ``V`` in the filters is at least ``min_airspeed_m_s`` (default 5
 frozen-field assumption fails (the vehicle does not move through the field) and ``L / V`` would
 grow without bound.
 
+Angular components (MIL-F-8785C; the "Dryden Wind Turbulence Model" of MATLAB's Aerospace
+Blockset), with ``b`` the wingspan, in body axes, as the air's angular velocity ``w_gust_B`` (the
+aerodynamics see ``w_B - w_gust_B``)::
+
+    Phi_p(omega) = sigma_w^2 0.8 (pi L_w / (4 b))^(1/3) / (L_w V (1 + (4 b omega / (pi V))^2))
+    q_g = -(s / V) / (1 + 4 b s / (pi V)) w_g         r_g = +(s / V) / (1 + 3 b s / (pi V)) v_g
+
+``p`` an AR(1) of the exact variance ``sigma_p^2 = sigma_w^2 0.8 pi^2 / (8 b L_w) (pi L_w / (4 b))^(1/3)``
+and time constant ``4 b / (pi V)``; ``q`` and ``r`` the gradients of the vertical and lateral
+components along the flight path, through their first-order lags
+(``q_g = -f_w' / V`` with ``f_w' = (w_g - f_w) / tau_q``, updated exactly over a step for ``w_g``
+linear between grid points, as the wind is interpolated).
+The signs make ``q_g = -dw_g/dx`` and ``r_g = +dv_g/dx`` (a point ``x`` ahead of the CG sees now
+what the CG sees ``x / V`` later, so ``d/dx = (1/V) d/dt``): more downflow ahead of the CG acts on
+the surfaces as a nose-up pitch rate ``q - q_g`` would.  The spectra are the airplane's in forward flight, with ``u``, ``v``, ``w`` taken along
+the mean wind; at the hover floor they are no more than an order of magnitude.
+
 Discrete gust (MIL-F-8785C 3.7.3): ``v = A / 2 (1 - cos(pi (t - t0) / T))`` for ``0 <= t - t0 <= 2 T``
 (``T`` the half length in seconds), along a given NED direction.  Wind shear: the mean wind times
 ``(h / h_ref)^alpha`` (the power law, ``alpha`` 1/7 over open ground), 0 at the ground.
@@ -171,6 +188,7 @@ class WindField:
     shear_ref_m: float = 10.0
     gusts: list[Gust] = field(default_factory=list)
     rng: np.random.Generator | None = None
+    wingspan_m: float | None = None         # the angular components need it (None: linear only)
 
     def __post_init__(self):
         self.mean = np.asarray(self.mean_ned_m_s, dtype=float)
@@ -183,10 +201,13 @@ class WindField:
         self._cs = (c, s)               # (along, across, down) -> NED: a turn by the mean wind's direction
         self._filters: list[_Filter] | None = None
         self._t_grid = 0.0
-        self._prev = [0.0, 0.0, 0.0]
-        self._next = [0.0, 0.0, 0.0]
+        self.angular = self.turbulent and self.wingspan_m is not None
+        self._prev = [0.0] * 6
+        self._next = [0.0] * 6
+        self._e_wv = [0.0, 0.0]         # the lags of w and v behind q_g and r_g, less w and v
         self._mean = self.mean.tolist()
         self.last = self.mean.copy()
+        self.last_gust_B = np.zeros(3)  # the air's angular velocity, body FRD, rad/s
 
     def parameters(self, h_m: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """``(sigma, L)`` of the turbulence at height ``h_m``: given, or the low-altitude model's."""
@@ -199,23 +220,52 @@ class WindField:
         return sig, tuple(self.scale_m) if self.scale_m is not None else lm
 
     def _draw(self) -> list[float]:
-        """Five standard normal draws for one grid step (u: 1, v: 2, w: 2), in that order."""
-        return self.rng.standard_normal(5).tolist()
+        """Standard normal draws for one grid step (u: 1, v: 2, w: 2, then p: 1), in that order."""
+        return self.rng.standard_normal(6 if self.angular else 5).tolist()
 
     def _grid_step(self, v: float) -> list[float]:
         e = self._draw()
-        fu, fv, fw = self._filters
-        return [fu.step(v, e[0]), fv.step(v, e[1], e[2]), fw.step(v, e[3], e[4])]
+        fu, fv, fw = self._filters[:3]
+        out = [fu.step(v, e[0]), fv.step(v, e[1], e[2]), fw.step(v, e[3], e[4]), 0.0, 0.0, 0.0]
+        if self.angular:
+            out[3:] = self._angular(v, self._filters[3].step(v, e[5]), self._prev[1], self._prev[2],
+                                    out[1], out[2])
+        return out
+
+    def _angular(self, v: float, p_g: float, v_old: float, w_old: float, v_g: float, w_g: float) -> list[float]:
+        """(p, q, r) of the air at the new grid point (module docstring): the lags ``f`` of ``w`` and
+        ``v`` advanced over one step exactly for an input linear between the grid points (as the
+        wind is interpolated), kept as ``e = f - input``: ``e' = -e / tau - input'``, so
+        ``e <- phi e - (delta / h) tau (1 - phi)``; then ``f' = -e / tau``."""
+        b, h = self.wingspan_m, self.grid_s
+        tau_q, tau_r = 4.0 * b / (math.pi * v), 3.0 * b / (math.pi * v)
+        e = self._e_wv
+        for i, (tau, old, new) in enumerate(((tau_q, w_old, w_g), (tau_r, v_old, v_g))):
+            phi = math.exp(-h / tau)
+            e[i] = phi * e[i] - (new - old) / h * tau * (1.0 - phi)
+        # q_g = -(1/V) f_w' = e_w / (V tau_q); r_g = +(1/V) f_v' = -e_v / (V tau_r)
+        return [p_g, e[0] / (v * tau_q), -e[1] / (v * tau_r)]
+
+    def sigma_p(self, h_m: float) -> float:
+        """The roll gust's standard deviation (rad/s) at height ``h_m`` (module docstring)."""
+        sig, lm = self.parameters(h_m)
+        b, lw = self.wingspan_m, lm[2]
+        return sig[2] * math.sqrt(0.8 * math.pi ** 2 / (8.0 * b * lw) * (math.pi * lw / (4.0 * b)) ** (1.0 / 3.0))
 
     def _start(self, h_m: float, v: float) -> None:
         sig, lm = self.parameters(h_m)
         self._filters = [_Filter(1, sig[0], lm[0], self.grid_s), _Filter(2, sig[1], lm[1], self.grid_s),
                          _Filter(2, sig[2], lm[2], self.grid_s)]
-        self._prev = [f.start(v, self.rng) for f in self._filters]
+        self._prev = [f.start(v, self.rng) for f in self._filters] + [0.0, 0.0, 0.0]
+        if self.angular:        # p: an AR(1) of time constant 4 b / (pi V) (L = 4 b / pi)
+            self._filters.append(_Filter(1, self.sigma_p(h_m), 4.0 * self.wingspan_m / math.pi, self.grid_s))
+            self._prev[3] = self._filters[3].start(v, self.rng)
+            self._e_wv = [0.0, 0.0]         # lags at rest: q = r = 0 at the start
         self._next = self._grid_step(v)
 
     def turbulence(self, t_s: float, h_m: float, airspeed_m_s: float) -> list[float]:
-        """The turbulence (along, across, down) at ``t_s``, advancing the grid as needed."""
+        """The turbulence (along, across, down; then p, q, r in body axes, zero without the
+        angular components) at ``t_s``, advancing the grid as needed."""
         v = max(airspeed_m_s, self.min_airspeed_m_s)
         if self._filters is None:
             self._start(h_m, v)
@@ -225,7 +275,7 @@ class WindField:
             self._next = self._grid_step(v)
         a = (t_s - self._t_grid) / self.grid_s
         p, n = self._prev, self._next
-        return [p[0] + a * (n[0] - p[0]), p[1] + a * (n[1] - p[1]), p[2] + a * (n[2] - p[2])]
+        return [p[i] + a * (n[i] - p[i]) for i in range(6)]
 
     def shear_factor(self, h_m: float) -> float:
         """The mean wind's factor at height ``h_m``: 1, or ``(h / h_ref)^alpha`` (0 at the ground)."""
@@ -236,16 +286,22 @@ class WindField:
     def update(self, t_s: float, h_m: float, airspeed_m_s: float,
                out: np.ndarray | None = None) -> tuple[float, float, float]:
         """The wind at ``t_s`` (NED, m/s), written into ``out`` too when given (the physics' wind
-        slot: no array is made per call); ``last`` holds it as well."""
+        slot: no array is made per call; with six entries the air's angular velocity, body FRD,
+        rad/s, goes into ``out[3:6]``); ``last`` and ``last_gust_B`` hold them as well."""
         k = self.shear_factor(h_m)
         m = self._mean
         wn, we, wd = k * m[0], k * m[1], k * m[2]
         if self.turbulent:
-            tu, tv, tw = self.turbulence(t_s, h_m, airspeed_m_s)
+            tu, tv, tw, gp, gq, gr = self.turbulence(t_s, h_m, airspeed_m_s)
             c, s = self._cs
             wn += c * tu - s * tv
             we += s * tu + c * tv
             wd += tw
+            if self.angular:
+                g = self.last_gust_B
+                g[0], g[1], g[2] = gp, gq, gr
+                if out is not None and len(out) >= 6:
+                    out[3], out[4], out[5] = gp, gq, gr
         for g in self.gusts:
             gn, ge, gd = g.at(t_s)
             wn, we, wd = wn + gn, we + ge, wd + gd

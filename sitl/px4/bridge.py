@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -40,6 +41,18 @@ from vehicle_models.jit import jit, jit_inline
 from . import mavlink_io as mav
 from ..clock import US_PER_S, WallSchedule
 from ..controllers import SourceError, SourceFinished
+from ..disturbances.sensor_faults import DEVIATES as FAULT_DEVIATES
+from ..disturbances.sensor_faults import (
+    G_ACCEL,
+    G_AIRSPEED,
+    G_BARO,
+    G_GYRO,
+    G_MAG,
+    T_SENT,
+    SensorFaults,
+    apply_sensor_faults,
+)
+from ..disturbances.sensor_faults import table as fault_table
 from ..scenario import ExternalConfig, Scenario
 from ..sensors import (
     GPS_EPH_M,
@@ -77,6 +90,7 @@ BARO_PERIOD_US = 20_000
 DIFF_PERIOD_US = 20_000
 GPS_PERIOD_US = 100_000
 HEARTBEAT_PERIOD_US = 1_000_000
+SPARSE_WINDOW_EXCHANGES = 250             # 1 s at PX4's 250 Hz: max_timeouts within it fail the run
 DEFAULT_HIL_STATE_INTERVAL_US = 5_000      # what PX4 asks for; used for "default rate" (0)
 # deterministic UNIX time for HIL_GPS: 2026-01-01T00:00:00Z plus the simulated time
 GPS_EPOCH_UNIX_US = 1_767_225_600 * US_PER_S
@@ -95,20 +109,27 @@ NOT_ONE_ACTUATOR_FRAME = -1
 
 
 @jit
-def _exchange_frames(t_us, x, out, suite, z, iz, buf, seq, system_id, component_id, home_lat_deg, home_lon_deg,
-                     ground_truth):
-    """Sample the sensor suite at ``t_us`` and pack its HIL_SENSOR (PX4's field groups, each
-    all-or-nothing) into ``buf``, then, if ``ground_truth``, HIL_STATE_QUATERNION behind it:
-    (bytes written, next deviate index)."""
+def _exchange_frames(t_us, x, out, suite, faults, z, iz, buf, seq, system_id, component_id, home_lat_deg,
+                     home_lon_deg, ground_truth):
+    """Sample the sensor suite at ``t_us``, apply the sensor faults (``faults``, a
+    :mod:`~sitl.disturbances.sensor_faults` table) and pack what is sent as HIL_SENSOR (PX4's
+    field groups, each all-or-nothing; a sensor that is off has its group cleared) into ``buf``,
+    then, if ``ground_truth``, HIL_STATE_QUATERNION (the truth) behind it: (bytes written, next
+    deviate index)."""
     iz, sampled = sample_suite(t_us, x, out, suite, z, iz)
-    fields = mav.FIELDS_ACCEL | mav.FIELDS_GYRO
-    if sampled & SAMPLED_MAG:
+    iz, off = apply_sensor_faults(faults, suite[SU_MEAS:SU_MEAS + M_N], z, iz)
+    fields = 0
+    if not off & (1 << G_ACCEL):
+        fields |= mav.FIELDS_ACCEL
+    if not off & (1 << G_GYRO):
+        fields |= mav.FIELDS_GYRO
+    if sampled & SAMPLED_MAG and not off & (1 << G_MAG):
         fields |= mav.FIELDS_MAG
-    if sampled & SAMPLED_BARO:
+    if sampled & SAMPLED_BARO and not off & (1 << G_BARO):
         fields |= mav.FIELDS_BARO
-    if sampled & SAMPLED_DIFF:
+    if sampled & SAMPLED_DIFF and not off & (1 << G_AIRSPEED):
         fields |= mav.FIELDS_DIFF_PRESSURE
-    m = suite[SU_MEAS:SU_MEAS + M_N]
+    m = faults[T_SENT:T_SENT + M_N]
     n = mav.hil_sensor_into(buf, seq, system_id, component_id, t_us,
                             m[M_ACCEL], m[M_ACCEL + 1], m[M_ACCEL + 2], m[M_GYRO], m[M_GYRO + 1], m[M_GYRO + 2],
                             m[M_MAG], m[M_MAG + 1], m[M_MAG + 2], m[M_PRESSURE], m[M_DIFF_PRESSURE],
@@ -184,10 +205,10 @@ def warm_up_kernels(vehicle: Vehicle) -> None:
     u = vehicle.command_vector({})
     out = vehicle.outputs(0.0, x, u)
     suite = SensorSuite((2e-5, 0.0, 4e-5), 0.0, 0.004, MAG_PERIOD_US, BARO_PERIOD_US, DIFF_PERIOD_US, None)
-    z = np.zeros(SUITE_DEVIATES)
+    z = np.zeros(SUITE_DEVIATES + FAULT_DEVIATES)
     buf = np.zeros(mav.TX_BYTES, np.uint8)
     for ground_truth in (False, True):
-        _exchange_frames(0, x, out, suite.data, z, 0, buf, 0, 1, 1, 0.0, 0.0, ground_truth)
+        _exchange_frames(0, x, out, suite.data, fault_table(1), z, 0, buf, 0, 1, 1, 0.0, 0.0, ground_truth)
     rx = np.zeros(mav.RX_BYTES, np.uint8)
     reply = mav.Encoder().hil_actuator_controls(0, [0.0] * 16, 0)
     rx[:len(reply)] = np.frombuffer(reply, np.uint8)
@@ -243,8 +264,9 @@ class Px4LockstepSource:
         field = wmm_field_ned_T(sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m, GPS_EPOCH_DECIMAL_YEAR)
         self.suite = SensorSuite(field, sc.home_alt_msl_m, dt, MAG_PERIOD_US, BARO_PERIOD_US, DIFF_PERIOD_US,
                                  self.stream, tuple(cfg.noise), vehicle.control_map.board_q_BA)
+        self.sensor_faults = SensorFaults(sc.faults, dt)
         self.gps = Gps(self.home, GPS_PERIOD_US / US_PER_S, cfg.gps_delay_s, dt,
-                       self.stream if "gps" in cfg.noise else None)
+                       self.stream if "gps" in cfg.noise else None, self.sensor_faults.gps.max_delay_s)
         u_idle = vehicle.command_vector({})
         self.u = u_idle.copy()
         self.omap = output_map(u_idle, [(c.index, c.actuator, c.scale, c.offset,
@@ -261,6 +283,9 @@ class Px4LockstepSource:
         self.lockstep = False
         self.wall = WallSchedule()
         self.consecutive_timeouts = 0
+        # the exchanges of the last max_timeouts timeouts: as many within SPARSE_WINDOW_EXCHANGES fail
+        # the run too (an autopilot that answers now and then would otherwise crawl for ever)
+        self.recent_timeouts: deque = deque(maxlen=cfg.max_timeouts)
         self.exchanges = 0
         self.hil_state_interval_us = 0
         self.hil_state_next_us = 0
@@ -349,13 +374,15 @@ class Px4LockstepSource:
     def _sensor_frames(self, t_us: int, x: np.ndarray) -> bytes:
         """HIL_SENSOR (+ HIL_GPS, HIL_STATE_QUATERNION, HEARTBEAT when due) for the state at ``t_us``."""
         out = self.vehicle.outputs(t_us / US_PER_S, x, self.u)
-        st, enc = self.stream, self.enc
-        st.ensure(SUITE_DEVIATES)
+        st, enc, sf = self.stream, self.enc, self.sensor_faults
+        if sf.faults or sf.gps.faults:
+            sf.update(t_us / US_PER_S)
+        st.ensure(SUITE_DEVIATES + FAULT_DEVIATES)
         state = self.hil_state_interval_us and t_us >= self.hil_state_next_us
         if state:
             self.hil_state_next_us = max(self.hil_state_next_us + self.hil_state_interval_us, t_us)
-        n, st.i = _exchange_frames(t_us, x, out, self.suite.data, st.z, st.i, enc.buf, enc.seq, enc.system_id,
-                                   enc.component_id, self.home.lat_deg, self.home.lon_deg, bool(state))
+        n, st.i = _exchange_frames(t_us, x, out, self.suite.data, sf.table, st.z, st.i, enc.buf, enc.seq,
+                                   enc.system_id, enc.component_id, self.home.lat_deg, self.home.lon_deg, bool(state))
         enc.seq = (enc.seq + (2 if state else 1)) & 0xFF
         frames = enc.buf[:n].tobytes()
         self.gps.record(t_us, x[0:6].tolist())
@@ -364,7 +391,9 @@ class Px4LockstepSource:
         if not (gps or heartbeat):
             return frames
         if gps:
-            fix = self.gps.sample()
+            fix = self.gps.sample(sf.gps.extra_delay_s)
+            if sf.gps.faults:
+                fix = sf.gps.fix(fix, st)
             if fix is not None:
                 frames += enc.hil_gps(GPS_EPOCH_UNIX_US + fix.t_us, fix.lat_deg, fix.lon_deg, fix.alt_msl_m,
                                       GPS_EPH_M, GPS_EPV_M, fix.vel_ned_m_s, GPS_SATELLITES)
@@ -464,10 +493,18 @@ class Px4LockstepSource:
         self.counts["reply_timeouts"] += 1
         self.consecutive_timeouts += 1
         n = self.consecutive_timeouts
+        recent = self.recent_timeouts
+        recent.append(self.exchanges)
         self._check_peer(f"waiting for HIL_ACTUATOR_CONTROLS at {where}")
-        if n >= self.cfg.max_timeouts:
-            raise SourceError(f"no HIL_ACTUATOR_CONTROLS from the autopilot after {n} consecutive waits of "
-                              f"{self.cfg.reply_timeout_s:g} s; last waited at {where}")
+        crawling = len(recent) == recent.maxlen and recent[-1] - recent[0] < SPARSE_WINDOW_EXCHANGES
+        if n >= self.cfg.max_timeouts or crawling:
+            imu_off = self.sensor_faults.imu_off()
+            hint = (f"; the {imu_off} is off by a [[faults]] entry: PX4 steps its estimator and controllers "
+                    f"on the IMU's samples, so with its one simulated IMU off it stops answering" if imu_off else "")
+            what = (f"after {n} consecutive waits of {self.cfg.reply_timeout_s:g} s" if not crawling else
+                    f"in time at {len(recent)} of the last {recent[-1] - recent[0] + 1} exchanges (waits of "
+                    f"{self.cfg.reply_timeout_s:g} s: it answers only now and then)")
+            raise SourceError(f"no HIL_ACTUATOR_CONTROLS from the autopilot {what}; last waited at {where}{hint}")
         self._warn("timeout", f"no HIL_ACTUATOR_CONTROLS within {self.cfg.reply_timeout_s:g} s at {where}; "
                               f"keeping the last commands ({n}/{self.cfg.max_timeouts})")
 

@@ -1,0 +1,126 @@
+"""Sensor faults (``[[faults]]`` with a sensor unit) in what the PX4 bridge sends, against the PX4
+stand-in of test_bridge: off clears PX4's field group (as SimulatorMavlink's own blocking does),
+stuck repeats, wrong scales and offsets in the sensor's axes, garbage adds noise, delayed sends
+the past, and a GPS that is off sends no HIL_GPS until it is restored."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sitl.px4.bridge import GPS_EPOCH_UNIX_US
+from sitl.scenario import parse_scenario
+from vehicle_models import ConfigError
+from test_bridge import Bridge, Peer, compiled_physics  # noqa: F401 (the fixture: compile first)
+
+FIELDS_ACCEL, FIELDS_GYRO, FIELDS_MAG, FIELDS_BARO = 0x7, 0x38, 0x1C0, 0x1A00
+
+
+def collect(br: Bridge, hello: bool = False):
+    peer = Peer.tcp(br.port)
+    sensors, gps, truth = [], [], []
+    try:
+        if hello:
+            peer.hello()
+        for m in peer.messages():
+            t = m.get_type()
+            if t == "HIL_SENSOR":
+                sensors.append(m)
+                peer.controls(m.time_usec, [0.0] * 16, armed=False)
+            elif t == "HIL_GPS":
+                gps.append(m)
+            elif t == "HIL_STATE_QUATERNION":
+                truth.append(m)
+    finally:
+        peer.close()
+    res = br.join()
+    assert res.exit_code == 0, res.message
+    return sensors, gps, truth
+
+
+def test_off_stuck_wrong_garbage_and_gps_loss_at_their_times(tmp_path):
+    faults = [{"t_s": 0.5, "unit": "sensor_accel", "type": "off"},
+              {"t_s": 0.5, "unit": "sensor_gyro", "type": "wrong", "bias": [0.1, -0.2, 0.0], "scale": 2.0},
+              {"t_s": 0.5, "unit": "sensor_baro", "type": "stuck"},
+              {"t_s": 0.5, "unit": "sensor_mag", "type": "garbage", "sigma": 2e-5},
+              {"t_s": 1.0, "unit": "sensor_gps", "type": "off"},
+              {"t_s": 1.5, "unit": "sensor_gps", "type": "ok"},
+              {"t_s": 1.5, "unit": "sensor_accel", "type": "ok"}]
+    br = Bridge(tmp_path, max_speed=True, duration_s=2.0, noise=("baro",), gps_delay_s=0.0, faults=faults)
+    sensors, gps, _ = collect(br)
+    t = np.array([m.time_usec for m in sensors]) * 1e-6
+    before, during, after = t < 0.5 - 1e-9, (t >= 0.504) & (t < 1.5), t >= 1.504
+    fields = np.array([m.fields_updated for m in sensors])
+    assert np.all(fields[before] & FIELDS_ACCEL == FIELDS_ACCEL)
+    assert np.all(fields[during] & FIELDS_ACCEL == 0)             # off: PX4 gets no accelerometer
+    assert np.all(fields[after] & FIELDS_ACCEL == FIELDS_ACCEL)   # restored
+    assert np.all(fields & FIELDS_GYRO == FIELDS_GYRO)
+    gyro = np.array([[m.xgyro, m.ygyro, m.zgyro] for m in sensors])
+    assert np.abs(gyro[before]).max() < 1e-3                       # at rest on its tail, no IMU noise
+    assert gyro[during | after] == pytest.approx(np.tile([0.1, -0.2, 0.0], (np.sum(during | after), 1)), abs=2e-3)
+    baro = np.array([m.abs_pressure for m in sensors])[fields & FIELDS_BARO == FIELDS_BARO]
+    tb = t[fields & FIELDS_BARO == FIELDS_BARO]
+    assert np.std(baro[tb < 0.5]) > 0.003                         # hPa: the 1 Pa noise before
+    stuck = baro[tb >= 0.5]
+    assert stuck.size >= 70 and np.all(stuck == stuck[0])         # then one value, sent at its 50 Hz
+    assert stuck[0] == baro[tb < 0.5][-1]                         # the last one sent before
+    mag = np.array([[m.xmag, m.ymag, m.zmag] for m in sensors])[fields & FIELDS_MAG == FIELDS_MAG]
+    tm = t[fields & FIELDS_MAG == FIELDS_MAG]
+    assert np.std(mag[tm < 0.5], axis=0).max() < 1e-6             # gauss: no mag noise before
+    spread = np.std(mag[tm >= 0.5], axis=0) * 1e-4                # tesla
+    assert spread == pytest.approx([2e-5] * 3, rel=0.25)          # 150 samples: the std within 25 %
+    measured = [round((g.time_usec - GPS_EPOCH_UNIX_US) * 1e-5) for g in gps]      # 0.1 s
+    expected = [k for k in range(1, 21) if not 10 <= k <= 14]       # 10 Hz, none from 1.0 to 1.4 s
+    assert measured in (expected, expected[:-1])
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [f["t_s"] for f in summary["faults"]] == [0.5, 0.5, 0.5, 0.5, 1.0, 1.5, 1.5]
+    assert "sensor_gyro wrong (scale 2, bias (0.1, -0.2, 0.0))" in [f["fault"] for f in summary["faults"]]
+
+
+def test_delayed_baro_and_gps_send_the_past_of_a_falling_vehicle(tmp_path):
+    """Falling from 50 m with the motors off: the delayed barometer's altitude is the truth of
+    0.3 s earlier, not now; a delayed GPS is 0.5 s behind its own (zero) delay."""
+    faults = [{"t_s": 0.2, "unit": "sensor_baro", "type": "delayed", "delay_s": 0.3},
+              {"t_s": 0.2, "unit": "sensor_gps", "type": "delayed", "delay_s": 0.5}]
+    br = Bridge(tmp_path, max_speed=True, duration_s=1.5, noise=(), gps_delay_s=0.0, faults=faults,
+                initial={"position_ned_m": [0.0, 0.0, -50.0], "euler_deg": [0.0, 90.0, 0.0]})
+    sensors, gps, truth = collect(br, hello=True)
+    truth_t = np.array([m.time_usec for m in truth]) * 1e-6
+    truth_alt = np.array([m.alt for m in truth]) * 1e-3
+    baro = [(m.time_usec * 1e-6, m.pressure_alt) for m in sensors if m.fields_updated & FIELDS_BARO == FIELDS_BARO]
+    late = [(t, h) for t, h in baro if t >= 0.8]
+    assert len(late) >= 30
+    for t, h in late:
+        # the CG is 0.22 m above what the pressure altitude reads at the NED origin: compare changes
+        then = np.interp(t - 0.3, truth_t, truth_alt) - truth_alt[0]
+        now = np.interp(t, truth_t, truth_alt) - truth_alt[0]
+        assert h - baro[0][1] == pytest.approx(then, abs=0.05)
+        assert abs(now - then) > 1.0                              # falling: 0.3 s is metres
+    # a fix carries its measurement time: 0.1 s, then none until the delayed fixes are newer than
+    # it (a receiver does not go back in time), then 0.5 s behind their sending (1.4 s: 0.9 s)
+    measured = [(g.time_usec - GPS_EPOCH_UNIX_US) * 1e-6 for g in gps]
+    assert measured[:9] == pytest.approx([0.1 * k for k in range(1, 10)], abs=1e-6)
+    assert len(measured) in (9, 10)
+
+
+@pytest.mark.parametrize("fault, key, words", [
+    ({"unit": "sensor_gyro", "type": "garbage"}, "sigma", "standard deviation"),
+    ({"unit": "sensor_gps", "type": "wrong", "scale": 2.0}, "scale", "no scale for a GPS"),
+    ({"unit": "sensor_mag", "type": "wrong", "bias": [1, 2]}, "bias", "one number or 3"),
+    ({"unit": "sensor_baro", "type": "delayed", "delay_s": 5.0}, "delay_s", "<= 2.0"),
+    ({"unit": "sensor_baro", "type": "jammed"}, "type", "garbage, delayed"),
+    ({"unit": "sensor_gps", "type": "off", "instance": "x"}, "instance", "not a key of a sensor fault"),
+])
+def test_bad_sensor_faults_name_the_key(tmp_path, fault, key, words):
+    raw = {"vehicle": "tailsitter", "duration_s": 1.0, "controller": {"kind": "external"}, "faults": [fault]}
+    with pytest.raises(ConfigError) as e:
+        parse_scenario(raw, tmp_path / "s.toml")
+    assert key in str(e.value) and words in str(e.value)
+
+
+def test_sensor_faults_are_refused_for_the_builtin_controller(tmp_path):
+    raw = {"vehicle": "tailsitter", "duration_s": 1.0, "controller": {"kind": "builtin"},
+           "faults": [{"t_s": 1.0, "unit": "sensor_gps", "type": "off"}]}
+    with pytest.raises(ConfigError, match="flies the true state"):
+        parse_scenario(raw, tmp_path / "s.toml")
