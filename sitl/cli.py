@@ -93,10 +93,13 @@ def _parser() -> argparse.ArgumentParser:
     f = _sub(sub, "fly", "fly a vehicle with an autopilot (PX4 SITL or the built-in one), optionally a .plan or "
                          "MAVSDK script")
     f.add_argument("--vehicle", default="tailsitter", help="tailsitter, tiltwing or a vehicle TOML file")
-    f.add_argument("--autopilot", default="px4", help="px4 (a PX4 SITL build, see --px4-build) or builtin (the "
-                                                      "reference controller behind a PX4-like MAVLink endpoint)")
+    f.add_argument("--autopilot", default="px4", help="px4 (a PX4 SITL build, see --px4-build), builtin (the "
+                                                      "reference controller behind a PX4-like MAVLink endpoint) or "
+                                                      "ardupilot (ArduPlane SITL, see --ardupilot)")
     f.add_argument("--px4-build", metavar="DIR",
                    help="PX4 SITL build folder with bin/px4 and etc/ (default $PX4_BUILD_DIR)")
+    f.add_argument("--ardupilot", metavar="PATH",
+                   help="ArduPlane SITL binary, e.g. build/sitl/bin/arduplane (default $ARDUPILOT_ARDUPLANE)")
     f.add_argument("--instance", type=int, default=0,
                    help="autopilot instance N: simulator port 4560+N, MAVSDK 14540+N, QGC 18570+N (default 0)")
     fpace = f.add_mutually_exclusive_group()
@@ -320,7 +323,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
             raise ConfigError("vtol-sitl fly", name, f"a number > 0, got {v}")
     name = Path(args.vehicle).stem
     opts = FlyOptions(
-        vehicle=args.vehicle, autopilot=args.autopilot, px4_build=args.px4_build, instance=args.instance,
+        vehicle=args.vehicle, autopilot=args.autopilot, px4_build=args.px4_build, ardupilot=args.ardupilot,
+        instance=args.instance,
         speed_factor=args.speed_factor, max_speed=args.max_speed,
         params=dict(parse_param(p) for p in args.param),
         out=Path(args.out) if args.out else Path("out") / f"fly-{name}", duration_s=args.duration,

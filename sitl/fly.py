@@ -46,7 +46,8 @@ GCS_BASE_PORT = 18570           # PX4 SITL's GCS link listens on 18570 + instanc
 SHUTDOWN_GRACE_S = 15.0         # wall time PX4 has to shut down while still being stepped
 # flight outputs of an earlier run in the same directory, removed first: a run owns its directory
 OUTPUTS = ("script.log", "verdict.json")        # beside the run's own (runner.clear_outputs)
-AUTOPILOTS = ("px4", "builtin")
+AUTOPILOTS = ("px4", "builtin", "ardupilot")
+WHO = {"px4": "PX4", "builtin": "the built-in autopilot", "ardupilot": "ArduPilot"}
 # the scenario keys a flight takes from --set: the air, faults and checks (the vehicle, its start and
 # its controller are the flight's own options)
 FLY_SET_KEYS = ("environment", "faults", "assert")
@@ -57,6 +58,7 @@ class FlyOptions:
     vehicle: str = "tailsitter"
     autopilot: str = "px4"
     px4_build: str | None = None
+    ardupilot: str | None = None                          # an ArduPlane SITL binary (--autopilot ardupilot)
     instance: int = 0
     speed_factor: float | None = None
     max_speed: bool = False
@@ -204,6 +206,9 @@ class Flight:
             extra = "".join(f", {u}" for u in self.opts.mavlink)
             return (f"MAVSDK {self.mavsdk_url()} (system {self.system_id()}); QGroundControl UDP 14550{extra} "
                     f"(sent from UDP {self.source.endpoint.link.port})")
+        if self.opts.autopilot == "ardupilot":
+            return (f"MAVSDK {self.mavsdk_url()} (system {self.system_id()}); QGroundControl UDP 14550; "
+                    f"TCP 127.0.0.1:{5760 + 10 * n} (ArduPilot's SERIAL0)")
         return (f"MAVSDK {self.mavsdk_url()} (system {self.system_id()}); QGroundControl UDP {GCS_BASE_PORT + n} "
                 f"(PX4 also sends to UDP 14550)")
 
@@ -241,12 +246,12 @@ class Flight:
                 self._fail(self.px4.describe_exit() + " before it was ready to arm")
                 return
             if time.monotonic() > deadline:
-                self._fail(f"PX4 was not ready to arm within {opts.ready_timeout_s:g} s of wall time: "
+                self._fail(f"{WHO[opts.autopilot]} was not ready to arm within {opts.ready_timeout_s:g} s of wall time: "
                            + self.px4.not_ready_reason())
                 return
         self.ready_wall_s = time.monotonic() - self.t0_wall
         self.t_ready_s = self.t_sim
-        who = "PX4" if opts.autopilot == "px4" else "the built-in autopilot"
+        who = WHO[opts.autopilot]
         _say(opts, f"{who} is ready to arm (t = {self.t_sim:.1f} s); {self.endpoints()}")
         if opts.autopilot == "px4":
             self._warn_unknown_params()
@@ -313,7 +318,7 @@ class Flight:
         if reason is None:
             return None
         counts = getattr(self.source, "counts", None)
-        if not counts or not counts["lockstep_starts"]:
+        if not counts or not counts.get("lockstep_starts"):
             return reason           # PX4 has not flown, or the built-in autopilot: nothing to shut down gracefully
         if self.shutdown_at is None:            # PX4 closes its log while it is still stepped
             self.shutdown_at = time.monotonic()
@@ -326,7 +331,8 @@ class Flight:
 
     def peer_exit(self) -> str | None:
         """For the bridge's waits: PX4's exit, if it has gone; a Ctrl-C while PX4 boots ends the wait."""
-        if self.interrupted and not self.source.counts["lockstep_starts"]:
+        counts = getattr(self.source, "counts", None)
+        if self.interrupted and not (counts or {}).get("lockstep_starts"):
             raise KeyboardInterrupt
         return None if self.px4.running else self.px4.describe_exit()
 
@@ -388,6 +394,9 @@ def fly(opts: FlyOptions) -> int:
     if opts.autopilot == "builtin":
         from .autopilot.launch import fly_builtin
         return fly_builtin(opts, kind)
+    if opts.autopilot == "ardupilot":
+        from .ardupilot.launch import fly_ardupilot
+        return fly_ardupilot(opts, kind)
     try:
         px4_build = Px4Build.locate(opts.px4_build)
     except Px4Error as e:
@@ -425,19 +434,24 @@ def fly(opts: FlyOptions) -> int:
     _say(opts, f"simulator {'listening on TCP' if opts.transport == 'tcp' else 'sending to UDP'} "
                f"{source.where()}, {pace}; starting PX4 (airframe {cmap.airframe}) in {px4.workdir}")
 
-    def start_px4() -> int | None:
+    res, early = run_flight(opts, flight, sc, (vehicle, x, source), starter(px4, source, Px4Error))
+    if early is not None:
+        return early
+    return _finish(opts, flight, px4, res)
+
+
+def starter(proc, source, errors: type[Exception]):
+    """``start()`` for :func:`run_flight`: start the autopilot's process; if it cannot start, close
+    the simulator's port and give up with exit code 1 (one message)."""
+    def start() -> int | None:
         try:
-            px4.start()
-        except Px4Error as e:
+            proc.start()
+        except errors as e:
             source.close()
             print(f"vtol-sitl: error: {e}", file=sys.stderr)
             return 1
         return None
-
-    res, early = run_flight(opts, flight, sc, (vehicle, x, source), start_px4)
-    if early is not None:
-        return early
-    return _finish(opts, flight, px4, res)
+    return start
 
 
 def run_flight(opts: FlyOptions, flight: Flight, sc, built, start=None):
@@ -512,7 +526,7 @@ def _finish(opts: FlyOptions, flight: Flight, px4, res, extra: dict | None = Non
     if not opts.quiet:
         s = summary
         rtf = s.get("real_time_factor")
-        who = "PX4" if opts.autopilot == "px4" else "the built-in autopilot"
+        who = WHO[opts.autopilot]
         print(f"{s.get('vehicle', opts.vehicle)} with {who}: {s.get('simulated_s', 0.0):.1f} s simulated"
               + (f", lockstep {rtf:.1f}x real time" if rtf else "") + f"; {message}")
         for c in verdict.get("criteria", []):
@@ -522,6 +536,7 @@ def _finish(opts: FlyOptions, flight: Flight, px4, res, extra: dict | None = Non
             lim = c.get("limit")
             print(f"  {mark} {c['name']}: {fig}" + (f" (limit {lim})" if lim is not None else "")
                   + (f" {c['unit']}" if c.get("unit") else ""))
-        tail = f", PX4 console {px4.workdir / 'px4.log'}" if opts.autopilot == "px4" else ""
+        tail = (f", PX4 console {px4.workdir / 'px4.log'}" if opts.autopilot == "px4" else
+                f", ArduPilot console {px4.workdir / 'ardupilot.log'}" if opts.autopilot == "ardupilot" else "")
         print(f"  {'ok' if code == 0 else 'FAILED'}: log {opts.out / 'log.csv'}, summary {summary_path}{tail}")
     return code

@@ -94,6 +94,8 @@ def _build(sc: Scenario) -> tuple[Vehicle, np.ndarray, ActuatorSource]:
                               act, on_ground=sc.on_ground)
     warm_up(vehicle, x)     # before any socket is opened
     status.done()
+    if sc.controller_kind == "external" and sc.external.protocol == "ardupilot":
+        return vehicle, x, ardupilot_source(vehicle, sc)
     if sc.controller_kind == "external":
         from .px4.bridge import Px4LockstepSource
         return vehicle, x, Px4LockstepSource(vehicle, sc, np.random.default_rng(sc.seed))
@@ -273,6 +275,22 @@ def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
 
 
 RUN_OUTPUTS = ("log.csv", "summary.json", "corridor.csv")
+
+
+def ardupilot_source(vehicle: Vehicle, sc: Scenario):
+    """The JSON-backend bridge for ``[controller] protocol = "ardupilot"``: the vehicle's servo
+    outputs checked against its ArduPilot parameter files, a frame per physics step (or per
+    ``exchange_rate_hz``)."""
+    from .ardupilot.json_link import JsonBridge
+    from .ardupilot.params import load_for, pwm_channels
+    cfg = sc.external
+    _, params = load_for(vehicle)
+    amap = vehicle.ardupilot_map
+    return JsonBridge(vehicle, pwm_channels(vehicle, params), sc.physics_rate_hz,
+                      sc.physics_rate_hz // cfg.exchange_rate_hz, host=cfg.host, port=cfg.port, instance=cfg.instance,
+                      speed_factor=None if cfg.max_speed else cfg.speed_factor,
+                      connect_timeout_s=cfg.connect_timeout_s, reply_timeout_s=cfg.reply_timeout_s,
+                      max_timeouts=cfg.max_timeouts, board_q_BA=amap.board_q_BA)
 
 
 def disturbances(sc: Scenario, wingspan_m: float | None = None) -> "WindField | None":

@@ -19,13 +19,17 @@ US_PER_S = 1_000_000
 PX4_DEFAULT_HOME_LAT_DEG = 47.397742
 PX4_DEFAULT_HOME_LON_DEG = 8.545594
 TCP_BASE_PORT = 4560                # PX4 simulator_mavlink: 4560 + instance
+ARDUPILOT_JSON_BASE_PORT = 9002     # ArduPilot SIM_JSON.h control_port; SITL adds 10 x instance
 UDP_BASE_PORT = 14560               # PX4 simulator_mavlink start -u (default port) + instance
 SENSORS = ("imu", "mag", "baro", "airspeed", "gps")
 
 
 @dataclass(frozen=True)
 class ExternalConfig:
-    """``[controller] kind = "external"``: an autopilot over PX4's simulator MAVLink interface."""
+    """``[controller] kind = "external"``: an autopilot over PX4's simulator MAVLink interface
+    (``protocol = "px4"``) or ArduPilot's JSON SITL backend (``protocol = "ardupilot"``: UDP, we
+    listen on 9002 + 10 x instance, one exchange per physics frame of ``exchange_rate_hz``)."""
+    protocol: str = "px4"                   # "px4" or "ardupilot"
     transport: str = "tcp"                  # "tcp": listen, PX4 connects; "udp": send to PX4's port
     host: str = "127.0.0.1"                 # TCP: address to listen on; UDP: PX4's address
     port: int = TCP_BASE_PORT               # resolved: base + instance unless given
@@ -130,7 +134,7 @@ _GUST = {"t0_s", "amplitude_m_s", "half_length_s", "direction_ned"}
 _INIT = {"position_ned_m", "euler_deg", "quaternion_wxyz", "velocity_ned_m_s", "rates_frd_rad_s",
          "on_ground", "actuators", "from_trim"}
 _CTRL_OPEN = {"kind", "commands", "trim"}
-_CTRL_EXTERNAL = {"kind", "transport", "host", "port", "instance", "exchange_rate_hz", "speed_factor",
+_CTRL_EXTERNAL = {"kind", "protocol", "transport", "host", "port", "instance", "exchange_rate_hz", "speed_factor",
                   "max_speed", "reply_timeout_s", "max_timeouts", "connect_timeout_s", "boot_timeout_s",
                   "gps_delay_s", "noise"}
 _CTRL_BUILTIN = {"kind", "speed_m_s", "altitude_m", "heading_deg", "control_rate_hz"}
@@ -325,6 +329,10 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
     disturbances = _disturbances(env)
     faults = _faults(r)
     for f in faults:
+        if f.unit.startswith("sensor_") and external and external.protocol == "ardupilot":
+            raise ConfigError(path, "faults.unit", f"a fault of the physics (motor, servo, battery) with ArduPilot: "
+                              f"its SITL makes its own sensors from the JSON state (its SIM_* failure parameters, "
+                              f"e.g. SIM_GPS_DISABLE 1, fail them), got {f.unit}")
         if f.unit.startswith("sensor_") and not external:
             raise ConfigError(path, "faults.unit", f"a fault of the physics (motor, servo, battery) with this "
                               f"controller: {f.unit} acts on the sensors an external autopilot reads (the "
@@ -427,7 +435,7 @@ def _sensor_fault(f: _Reader, unit: str):
         raise f.err("type", f"for a {unit}: one of {', '.join(SENSOR_TYPES)}, got {ftype!r}")
     for key in ("instance", "thrust_fraction", "position", "resistance_factor"):
         if key in f.t:
-            raise f.err(key, f"not a key of a sensor fault (bias, scale, sigma, delay_s)")
+            raise f.err(key, "not a key of a sensor fault (bias, scale, sigma, delay_s)")
     bias = f.t.get("bias")
     if bias is not None:
         ok = (isinstance(bias, (int, float)) and not isinstance(bias, bool) and math.isfinite(bias)) or (
@@ -495,16 +503,21 @@ def _env_number(path: Path, name: str) -> float | None:
 
 
 def _external(ctrl: _Reader, physics_rate_hz: int) -> ExternalConfig:
-    """The ``[controller]`` keys of kind "external" (see README, *PX4 bridge*)."""
-    transport = ctrl.string("transport", "tcp")
-    if transport not in ("tcp", "udp"):
-        raise ctrl.err("transport", f"\"tcp\" or \"udp\", got {transport!r}")
+    """The ``[controller]`` keys of kind "external" (see README, *PX4 bridge*; docs/ardupilot.md)."""
+    protocol = ctrl.string("protocol", "px4")
+    if protocol not in ("px4", "ardupilot"):
+        raise ctrl.err("protocol", f"\"px4\" or \"ardupilot\", got {protocol!r}")
+    ardupilot = protocol == "ardupilot"
+    transport = ctrl.string("transport", "udp" if ardupilot else "tcp")
+    if transport not in ("tcp", "udp") or (ardupilot and transport != "udp"):
+        raise ctrl.err("transport", "\"udp\" (ArduPilot's JSON backend)" if ardupilot else
+                       f"\"tcp\" or \"udp\", got {transport!r}")
     instance = ctrl.integer("instance", 0, 0)
-    base = TCP_BASE_PORT if transport == "tcp" else UDP_BASE_PORT
-    port = ctrl.integer("port", base + instance, 0)
-    if port > 65535 or (transport == "udp" and port == 0):
-        raise ctrl.err("port", f"a port in {'0' if transport == 'tcp' else '1'}..65535, got {port}")
-    rate = ctrl.integer("exchange_rate_hz", 250, 1)
+    base = ARDUPILOT_JSON_BASE_PORT if ardupilot else TCP_BASE_PORT if transport == "tcp" else UDP_BASE_PORT
+    port = ctrl.integer("port", base + (10 if ardupilot else 1) * instance, 0)
+    if port > 65535 or (transport == "udp" and port == 0 and not ardupilot):
+        raise ctrl.err("port", f"a port in {'0' if transport == 'tcp' or ardupilot else '1'}..65535, got {port}")
+    rate = ctrl.integer("exchange_rate_hz", physics_rate_hz if ardupilot else 250, 1)
     if physics_rate_hz % rate:
         raise ctrl.err("exchange_rate_hz", f"a divisor of physics_rate_hz ({physics_rate_hz}), got {rate}")
     if "speed_factor" in ctrl.t and ctrl.boolean("max_speed", False):
@@ -515,7 +528,7 @@ def _external(ctrl: _Reader, physics_rate_hz: int) -> ExternalConfig:
     noise_t = ctrl.sub("noise")
     noise_t.check_keys(set(SENSORS))
     return ExternalConfig(
-        transport=transport, host=ctrl.string("host", "127.0.0.1"), port=port, instance=instance,
+        protocol=protocol, transport=transport, host=ctrl.string("host", "127.0.0.1"), port=port, instance=instance,
         exchange_rate_hz=rate,
         speed_factor=ctrl.number("speed_factor", env_speed or 1.0, 0.0, 1e6, strict_lo=True),
         max_speed=ctrl.boolean("max_speed", False),

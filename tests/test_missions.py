@@ -192,6 +192,7 @@ class _FakePx4:
         from types import SimpleNamespace
         self.t, self.requests, self.arms = 0.0, 0, 0
         self.refusals, self.disarm_at, self.finished_at = refusals, disarm_at, finished_at
+        self.autopilot = "px4"
         self.mode = "HOLD"
         self.mission_raw = SimpleNamespace(start_mission=self._start, is_mission_finished=lambda: self.t >= finished_at)
         self.telemetry = SimpleNamespace(flight_mode=lambda: SimpleNamespace(name=self.mode),

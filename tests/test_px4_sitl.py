@@ -78,7 +78,9 @@ def test_px4_takes_off_transitions_returns_and_lands(tmp_path, vehicle):
     assert math.hypot(end["north_m"], end["east_m"]) < 5.0       # truth: landed at home
     assert all(math.isfinite(v) for v in end.values())
     assert s["source"]["reply_timeouts"] == 0 and s["source"]["stale_replies"] == 0
-    assert s["real_time_factor"] > 3.0                            # lockstep only, PX4 the limit
+    # --max-speed is not paced at real time (PX4 the limit: 13-15x idle, 2x seen on a loaded machine;
+    # the speed itself is bench/bench_px4_lockstep.py's)
+    assert s["real_time_factor"] > 1.2
     assert code == 0, s["message"]
 
 

@@ -104,7 +104,7 @@ def test_case_selection_and_repeat(tmp_path):
     ('[[case]]\nname = "a b"\nscenario = "x.toml"\n', "case[0].name"),
     ('[[case]]\nname = "a"\n', "case[0].scenario"),
     (f'[[case]]\nname = "a"\nscenario = "{MISSIONS / "tailsitter_hover.toml"}"\nrepeat = 0\n', "case[0].repeat"),
-    (f'[[case]]\nname = "a"\nmission = "{MISSIONS / "vtol_mission.plan"}"\nautopilot = "ardupilot"\n',
+    (f'[[case]]\nname = "a"\nmission = "{MISSIONS / "vtol_mission.plan"}"\nautopilot = "betaflight"\n',
      "case[0].autopilot"),
     ('[suite]\nnope = 1\n[[case]]\nname = "a"\nscenario = "x"\n', "suite.nope"),
 ])

@@ -30,7 +30,7 @@ from .atmosphere import RHO0_KG_M3, isa
 from .frames import quat_derivative, rot_b2n, rot_n2b
 from .errors import ConfigError
 from .params import ParamReader
-from .vehicle import Vehicle, read_control_map
+from .vehicle import Vehicle, read_ardupilot_map, read_control_map
 
 DEFAULT_FILE = Path(__file__).with_name("tailsitter.toml")
 
@@ -319,6 +319,7 @@ class Tailsitter(Vehicle):
             S.Actuator("elevon_right", "rad", -1.0, 1.0, p[P_DELTA_MAX], p[P_TAU_S]),
         )
         self.control_map = read_control_map(r, act)
+        self.ardupilot_map = read_ardupilot_map(r, act)
         r.check_all_used()
         params = (p, seg, propeller.load_apc_table(), pts)
         super().__init__(path, act, params, m, pts, k)

@@ -85,7 +85,7 @@ from .errors import ConfigError
 from .frames import quat_derivative, rot_b2n, rot_n2b
 from .jit import jit, jit_inline
 from .params import ParamReader
-from .vehicle import Vehicle, read_control_map
+from .vehicle import Vehicle, read_ardupilot_map, read_control_map
 
 DEFAULT_FILE = Path(__file__).with_name("tiltwing.toml")
 NACA_FILE = Path(__file__).with_name("data") / "naca0012_sheldahl_re0.36e6.csv"
@@ -781,6 +781,7 @@ class Tiltwing(Vehicle):
             S.Actuator("aileron_right", "rad", -1.0, 1.0, p[P_KS], p[P_TS]),
         ) + tuple(S.Actuator(f"motor_{j}", "rad/s", 0.0, 1.0, p[P_KM], p[P_TM]) for j in range(1, 5))
         self.control_map = read_control_map(r, act)
+        self.ardupilot_map = read_ardupilot_map(r, act)
         r.check_all_used()
         params = (p, pan, naca, propeller.load_apc_table(), pts)
         super().__init__(path, act, params, M, pts, k, rate_states=("wing_tilt", "canard_tilt"))

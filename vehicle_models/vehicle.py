@@ -63,6 +63,25 @@ class ControlMap:
     board_q_BA: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
 
+def _board_q(r: ParamReader, prefix: str) -> tuple[float, float, float, float]:
+    """``[prefix] body_frame_euler_deg`` (roll, pitch, yaw, ZYX) as q_BA; identity when absent."""
+    if f"{prefix}.body_frame_euler_deg" not in r.values:
+        return (1.0, 0.0, 0.0, 0.0)
+    roll, pitch, yaw = r.vec(f"{prefix}.body_frame_euler_deg", 3)
+    if not all(-180.0 <= a <= 180.0 for a in (roll, pitch, yaw)):
+        raise ConfigError(r.path, f"{prefix}.body_frame_euler_deg", "three angles in -180..180 deg")
+    return tuple(float(c) for c in euler_to_quat(math.radians(roll), math.radians(pitch), math.radians(yaw)))
+
+
+def _actuator_once(r: ParamReader, k: str, names: list[str], used: set[str]) -> str:
+    """Row ``k``'s ``actuator``: one of ``names`` not mapped before (added to ``used``)."""
+    name = r.str(k + "actuator")
+    if name not in names or name in used:
+        raise ConfigError(r.path, k + "actuator", f"an actuator of this vehicle not mapped twice ({', '.join(names)}), got {name!r}")
+    used.add(name)
+    return name
+
+
 def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: str = "px4") -> ControlMap | None:
     """Read ``[prefix]`` (``airframe``) and its ``[[prefix.output]]`` rows, or None if absent.
 
@@ -77,18 +96,11 @@ def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: st
         return None
     names = [a.name for a in actuators]
     airframe = r.str(f"{prefix}.airframe")
-    board = (1.0, 0.0, 0.0, 0.0)
-    if f"{prefix}.body_frame_euler_deg" in r.values:
-        roll, pitch, yaw = r.vec(f"{prefix}.body_frame_euler_deg", 3)
-        if not all(-180.0 <= a <= 180.0 for a in (roll, pitch, yaw)):
-            raise ConfigError(r.path, f"{prefix}.body_frame_euler_deg", "three angles in -180..180 deg")
-        board = tuple(float(c) for c in euler_to_quat(math.radians(roll), math.radians(pitch), math.radians(yaw)))
+    board = _board_q(r, prefix)
     channels, used_idx, used_act = [], set(), set()
     for i in range(n):
         k = f"{prefix}.output[{i}]."
-        name = r.str(k + "actuator")
-        if name not in names or name in used_act:
-            raise ConfigError(r.path, k + "actuator", f"an actuator of this vehicle not mapped twice ({', '.join(names)}), got {name!r}")
+        name = _actuator_once(r, k, names, used_act)
         idx = r.float(k + "control_index_nd", 0, N_CONTROLS - 1)
         if idx != int(idx) or int(idx) in used_idx:
             raise ConfigError(r.path, k + "control_index_nd", f"a whole number in 0..{N_CONTROLS - 1} used once, got {idx:g}")
@@ -97,9 +109,58 @@ def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: st
             raise ConfigError(r.path, k + "scale_nd", "a non-zero scale")
         offset = r.float(k + "offset_nd", -10.0, 10.0) if (k + "offset_nd") in r.values else 0.0
         used_idx.add(int(idx))
-        used_act.add(name)
         channels.append(ControlChannel(int(idx), names.index(name), scale, offset))
     return ControlMap(airframe, tuple(channels), board)
+
+
+@dataclass(frozen=True)
+class ServoOutput:
+    """One ArduPilot servo output driving one actuator (the vehicle file's ``[[ardupilot.output]]``)."""
+    servo: int          # SERVOn, 1..32: the position n-1 in the JSON backend's pwm[]
+    function: int       # the SERVOn_FUNCTION the parameter file gives it (checked against the file)
+    actuator: int       # position in Vehicle.actuators
+    kind: str           # "range" (0..1 over SERVOn_MIN..MAX: motors, throttle, tilt) or "angle" (-1..1 about TRIM)
+    scale: float        # command = offset + scale * normalised output
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class ArdupilotMap:
+    """ArduPilot's outputs -> actuator commands, and its parameter file (``[ardupilot]``)."""
+    params: str                         # the parameter file's name in sitl/ardupilot/params/
+    outputs: tuple[ServoOutput, ...]
+    board_q_BA: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+def read_ardupilot_map(r: ParamReader, actuators: Sequence[S.Actuator]) -> ArdupilotMap | None:
+    """Read ``[ardupilot]`` (``params``) and its ``[[ardupilot.output]]`` rows, or None if absent.
+
+    Each row: ``actuator``, ``servo_nd`` (1..32), ``function_nd`` (ArduPilot's SERVOn_FUNCTION),
+    ``kind`` ("range" or "angle", how ArduPilot's SRV_Channel turns that function into PWM),
+    ``scale_nd`` (non-zero) and optionally ``offset_nd``.  Every actuator and servo appears once."""
+    n = r.count("ardupilot.output")
+    if n == 0:
+        return None
+    names = [a.name for a in actuators]
+    board = _board_q(r, "ardupilot")
+    outs, used_servo, used_act = [], set(), set()
+    for i in range(n):
+        k = f"ardupilot.output[{i}]."
+        name = _actuator_once(r, k, names, used_act)
+        servo = r.float(k + "servo_nd", 1, 32)
+        if servo != int(servo) or int(servo) in used_servo:
+            raise ConfigError(r.path, k + "servo_nd", f"a whole number in 1..32 used once, got {servo:g}")
+        function = r.float(k + "function_nd", 1, 200)
+        kind = r.str(k + "kind")
+        if kind not in ("range", "angle"):
+            raise ConfigError(r.path, k + "kind", f"'range' or 'angle', got {kind!r}")
+        scale = r.float(k + "scale_nd", -10.0, 10.0)
+        if scale == 0.0:
+            raise ConfigError(r.path, k + "scale_nd", "a non-zero scale")
+        offset = r.float(k + "offset_nd", -10.0, 10.0) if (k + "offset_nd") in r.values else 0.0
+        used_servo.add(int(servo))
+        outs.append(ServoOutput(int(servo), int(function), names.index(name), kind, scale, offset))
+    return ArdupilotMap(r.str("ardupilot.params"), tuple(outs), board)
 
 
 class Vehicle:
@@ -108,6 +169,8 @@ class Vehicle:
     name: str = ""
     #: how an external autopilot's outputs drive the actuators (None: no autopilot mapping)
     control_map: ControlMap | None = None
+    #: the same for ArduPilot's JSON backend (None: no ArduPilot mapping)
+    ardupilot_map: ArdupilotMap | None = None
     derivatives_into: Callable
     step_n_impl: Callable
     outputs_impl: Callable

@@ -20,7 +20,7 @@ A suite file::
     name = "waypoints_builtin_tiltwing"
     mission = "vtol_waypoints_rtl.py"              # a MAVSDK script or a .plan
     vehicle = "tiltwing"
-    autopilot = "builtin"                          # or "px4" (skipped, with the reason, without a build)
+    autopilot = "builtin"                          # or "px4", "ardupilot" (skipped, with the reason, without one)
     speed_factor = 0                               # 0: as fast as it goes (the default)
     [case.set]                                     # a flight's: environment.*, faults, assert (fly --set)
     "environment.wind_ned_m_s" = [0, 4, 0]
@@ -130,8 +130,8 @@ def load_suite(path: str | Path) -> Suite:
         if kind == "mission" and f.suffix not in (".py", ".plan"):
             raise ConfigError(path, f"{where}.mission", f"a MAVSDK script (.py) or a plan (.plan), got {f.name}")
         autopilot = c.get("autopilot", "builtin")
-        if autopilot not in ("builtin", "px4"):
-            raise ConfigError(path, f"{where}.autopilot", f"builtin or px4, got {autopilot!r}")
+        if autopilot not in ("builtin", "px4", "ardupilot"):
+            raise ConfigError(path, f"{where}.autopilot", f"builtin, px4 or ardupilot, got {autopilot!r}")
         sets = c.get("set", {})
         if not isinstance(sets, dict):
             raise ConfigError(path, f"{where}.set", "a table of dotted key = value")
@@ -223,6 +223,11 @@ def command(case: Case, out: Path, instance: int) -> list[str]:
         b = find_build()            # the build _skip_reason found ($PX4_BUILD_DIR or the shared one)
         if b is not None:
             cmd += ["--px4-build", str(b.root)]
+    if case.autopilot == "ardupilot":
+        from ..ardupilot.launcher import find_arduplane
+        a = find_arduplane()
+        if a is not None:
+            cmd += ["--ardupilot", str(a)]
     return cmd
 
 
@@ -231,6 +236,10 @@ def _skip_reason(case: Case) -> str | None:
         from ..px4.launcher import find_build
         if find_build() is None:
             return "no PX4 SITL build ($PX4_BUILD_DIR or ../shared/px4/px4_sitl_default)"
+    if case.kind == "mission" and case.autopilot == "ardupilot":
+        from ..ardupilot.launcher import find_arduplane
+        if find_arduplane() is None:
+            return "no ArduPlane SITL binary ($ARDUPILOT_ARDUPLANE or ../shared/ardupilot/arduplane)"
     return None
 
 

@@ -16,6 +16,7 @@ Criteria (autopilot time):
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Callable
 
@@ -35,6 +36,12 @@ def _finished_while_armed(v: Vehicle) -> Callable[[], bool]:
     def cond() -> bool:
         if v.mission_raw.is_mission_finished():
             return True
+        if v.autopilot == "ardupilot" and not v.telemetry.armed():
+            # ArduPilot ends a mission whose last item lands by disarming on it, its MISSION_CURRENT
+            # still on that item (MAVSDK's is_mission_finished stays False): finished if that item was last
+            p = v.mission_raw.mission_progress()
+            if p.total > 0 and p.current >= p.total - 1:
+                return True
         if v.telemetry.armed():
             since.clear()
         elif not since:
@@ -43,6 +50,20 @@ def _finished_while_armed(v: Vehicle) -> Callable[[], bool]:
             raise FlightError(f"mission finished: disarmed at t = {since[0]:.1f} s before the mission's end")
         return False
     return cond
+
+
+def ardupilot_items(items, pos):
+    """ArduPilot keeps a mission's item 0 for home (it overwrites it on upload; MAVSDK's MissionRaw
+    passes items through as they are), so a PX4 plan goes up behind a home item: a waypoint here (the
+    one item MAVSDK wants marked current)."""
+    from mavsdk.plugins.mission_raw import MissionItem
+    home = MissionItem(0, 0, 16, 1, 1, 0.0, 0.0, 0.0, 0.0, round(pos.latitude_deg * 1e7), round(pos.longitude_deg * 1e7),
+                       float(pos.absolute_altitude_m), 0)
+    out = [home]
+    for i, it in enumerate(items, 1):
+        out.append(MissionItem(i, it.frame, it.command, 0, it.autocontinue, it.param1, it.param2, it.param3,
+                               it.param4, it.x, it.y, it.z, it.mission_type))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         mon = Monitor(v).start()
         v.wait_ready()
         items = v.mission_raw.import_qgroundcontrol_mission(str(args.plan)).mission_items
+        # health can be ok before MAVSDK has its first GLOBAL_POSITION_INT (NaN until then; seen with ArduPilot)
+        v.wait(lambda: math.isfinite(v.telemetry.position().latitude_deg), 30.0, "a position")
         pos = v.telemetry.position()
         # move the plan here (PX4's test does the same); x/y are degE7 for global frames
         first = next((it for it in items if it.frame == FRAME_GLOBAL_RELATIVE_ALT and (it.x or it.y)), None)
@@ -67,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
             if it.x or it.y:
                 it.x -= dx
                 it.y -= dy
+        if v.autopilot == "ardupilot":
+            items = ardupilot_items(items, pos)
         v.mission_raw.upload_mission(items)
         verdict.event(v.time_s(), f"uploaded {len(items)} items")
         v.action.arm()

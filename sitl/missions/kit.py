@@ -160,6 +160,28 @@ class Vehicle:
                 if not self.vtol_changes or self.vtol_changes[-1][1] != name:
                     self.vtol_changes.append((self.time_s(), name))
         self._vtol_handle = self.telemetry.subscribe_vtol_state(on_vtol)
+        self.autopilot = self._autopilot_kind()
+
+    def _autopilot_kind(self, timeout_s: float = 5.0) -> str:
+        """"ardupilot" or "px4" (or "other") from the HEARTBEAT's ``autopilot`` (MAV_AUTOPILOT_ARDUPILOTMEGA 3,
+        MAV_AUTOPILOT_PX4 12): where a script must say a thing differently to ArduPilot."""
+        got: list[int] = []
+        done = threading.Event()
+
+        def on_hb(msg, _ud):
+            try:
+                hb = json.loads(msg.fields_json)
+            except ValueError:
+                return
+            if msg.system_id == self.system_id and int(hb.get("type", 6)) != 6:     # not a ground station
+                got.append(int(hb.get("autopilot", 0)))
+                done.set()
+        handle = self.direct.subscribe_message("HEARTBEAT", on_hb)
+        try:
+            done.wait(timeout_s)
+        finally:
+            self.direct.unsubscribe_message(handle)
+        return {3: "ardupilot", 12: "px4"}.get(got[0] if got else -1, "other")
 
     def fast_vtol_state(self) -> None:
         """EXTENDED_SYS_STATE at 20 Hz, asked again: MAVSDK's Action plugin asks for it at 1 Hz when
@@ -404,6 +426,9 @@ def check_transitions(verdict: Verdict, samples: list[Sample], expect: tuple[str
     for kind in expect:
         if not any(k == kind for k, _, _ in seen):
             verdict.check(f"a {_TRANSITION_NAME[kind]} transition", False, detail="none seen")
+    if "TRANSITION_TO_FW" in expect:        # begun is not done: the VTOL state FW must follow
+        fw = any(s.vtol == "FW" for s in samples)
+        verdict.check("fixed-wing flight reached", fw, detail=None if fw else "the VTOL state never became FW")
     for kind, t, loss in seen:
         ok = math.isfinite(loss) and loss <= TRANSITION_LOSS_M
         verdict.check(f"altitude lost in the {_TRANSITION_NAME[kind]} transition at t = {t:.0f} s", ok, loss,

@@ -25,7 +25,6 @@ not exited within a few wall seconds, as PX4's own test runner does.
 """
 from __future__ import annotations
 
-import ctypes
 import os
 import re
 import shutil
@@ -37,6 +36,8 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from ..children import AutopilotChild, die_with_parent
 
 AIRFRAMES_DIR = Path(__file__).with_name("airframes")
 SHARED_BUILD = Path(__file__).resolve().parents[2].parent / "shared" / "px4" / "px4_sitl_default"
@@ -121,14 +122,6 @@ def airframe_file(autostart: int) -> Path:
     raise Px4Error(f"no airframe {autostart} in {AIRFRAMES_DIR}", user_error=True)
 
 
-def _die_with_parent() -> None:
-    """In the child before exec: SIGKILL when the thread that started it goes (Linux prctl)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def prepare_workdir(build: Px4Build, workdir: Path) -> None:
     """``workdir/bin`` (links to px4 and its client commands) and the ``workdir/rootfs/etc`` overlay
     with the project's airframes; a previous run's PX4 state is removed (parameters, dataman, eeprom)."""
@@ -194,8 +187,9 @@ class Px4Console:
                 self.preflight.append(msg)
 
 
-class Px4Process:
+class Px4Process(AutopilotChild):
     """One PX4 SITL instance for one run (module docstring)."""
+    NAME, LOG, CHECKS = "PX4", "px4.log", "preflight checks"
 
     def __init__(self, build: Px4Build, workdir: str | os.PathLike, instance: int, autostart: int,
                  speed_factor: float, home: tuple[float, float, float], params: dict[str, str] | None = None,
@@ -241,39 +235,16 @@ class Px4Process:
         try:
             self.proc = subprocess.Popen(cmd, cwd=self.workdir, env=self.environment(), stdin=subprocess.DEVNULL,
                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-                                         preexec_fn=_die_with_parent)
+                                         preexec_fn=die_with_parent)
         except OSError as e:
             log.close()
             raise Px4Error(f"cannot start {cmd[0]}: {e.strerror}") from None
         self._reader = threading.Thread(target=self._read, args=(log,), name="px4-console", daemon=True)
         self._reader.start()
 
-    def _read(self, log) -> None:
-        assert self.proc is not None and self.proc.stdout is not None
-        with log:
-            for raw in iter(self.proc.stdout.readline, b""):
-                line = raw.decode("utf-8", "replace")
-                log.write(line)
-                self.console.feed(line)
-                if self.echo is not None:
-                    self.echo(line.rstrip("\n"))
-        self.exit_code = self.proc.wait()
-
     # --- state ---------------------------------------------------------------------------------
-    @property
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def describe_exit(self) -> str:
-        code = self.proc.poll() if self.proc else None
-        tail = " | ".join(t for t in list(self.console.tail)[-6:] if t)
-        return f"PX4 exited with code {code} (console {self.workdir / 'px4.log'}: ... {tail})"
-
-    def not_ready_reason(self) -> str:
-        if self.console.preflight:
-            return "PX4's preflight checks: " + "; ".join(self.console.preflight)
-        return "PX4 printed no preflight failure (last console lines: " + \
-            " | ".join(t for t in list(self.console.tail)[-5:] if t) + ")"
+    def failures(self) -> list[str]:
+        return list(self.console.preflight)
 
     def ulogs(self) -> list[Path]:
         return sorted((self.workdir / "log").glob("**/*.ulg"))

@@ -1,0 +1,92 @@
+"""Flights with the real ArduPlane SITL (``$ARDUPILOT_ARDUPLANE`` or ``../shared/ardupilot/arduplane``)
+through ``vtol-sitl fly --autopilot ardupilot``, skipped with the reason when there is none.
+
+What ArduPilot flies today (docs/ardupilot.md): both vehicles take off vertically from the shipped
+plan; the tailsitter transitions to fixed-wing and flies the plan's legs wing-borne. The back
+transitions and the tilt-wing's fixed-wing flight are not yet tuned, so these flights stop before.
+"""
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl.ardupilot.launcher import find_arduplane
+
+ROOT = Path(__file__).resolve().parents[1]
+BINARY = find_arduplane()
+pytestmark = pytest.mark.skipif(BINARY is None, reason="no ArduPlane SITL binary: set ARDUPILOT_ARDUPLANE to "
+                                "an ArduPilot build's build/sitl/bin/arduplane (or put one at "
+                                "../shared/ardupilot/arduplane)")
+
+
+def _free_instance() -> int:
+    """An instance N in 4..9 whose ports are free: JSON 9002+10N, TCP 5760+10N, MAVSDK 14540+N."""
+    for n in range(4, 10):
+        ok = True
+        for kind, port in ((socket.SOCK_DGRAM, 9002 + 10 * n), (socket.SOCK_STREAM, 5760 + 10 * n),
+                           (socket.SOCK_DGRAM, 14540 + n)):
+            s = socket.socket(socket.AF_INET, kind)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                ok = False
+            finally:
+                s.close()
+        if ok:
+            return n
+    pytest.skip("no ArduPilot instance with free ports")
+
+
+def _fly(tmp_path, vehicle: str, duration_s: float) -> tuple[int, dict, list[dict], dict[str, float]]:
+    out = tmp_path / "fly"
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "fly", "--vehicle", vehicle, "--autopilot", "ardupilot",
+                        "--ardupilot", str(BINARY), "--max-speed", "--instance", str(_free_instance()),
+                        "--mission", "missions/vtol_mission.plan", "--duration", str(duration_s), "--out", str(out),
+                        "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    summary = json.loads((out / "summary.json").read_text())
+    lines = (out / "log.csv").read_text().splitlines()
+    cols = lines[0].split(",")
+    rows = [dict(zip(cols, map(float, ln.split(",")))) for ln in lines[1:]]
+    texts = {t: ts for ts, t in reversed(summary["flight"]["statustext"])}     # text -> its first time (s)
+    assert "Traceback" not in p.stderr, p.stderr[-2000:]
+    return p.returncode, summary, rows, texts
+
+
+def _after(rows, t0):
+    return [r for r in rows if r["t_s"] >= t0]
+
+
+def test_arduplane_flies_the_tailsitter_up_and_over_to_fixed_wing(tmp_path):
+    """The plan's VTOL take-off to 20 m, the transition and its first leg wing-borne at 14-25 m/s
+    (AIRSPEED_MIN..MAX), 110 s of flight; the run stops there (--duration), cleanly."""
+    code, s, rows, texts = _fly(tmp_path, "tailsitter", 110.0)
+    assert code in (0, 1), s["message"]          # 1: the plan had not finished at --duration
+    assert s["source"]["frames"] > 100_000 and s["source"]["frame_rate_hz"] == 1000
+    assert s["source"]["restarts"] == 0 and s["source"]["bad_packets"] == 0
+    assert "Transition FW done" in texts and any(t.startswith("Reached waypoint #3") for t in texts)
+    t_fw = next(r["t_s"] for r in rows if r["airspeed_m_s"] > 14.0)
+    leg = [r for r in _after(rows, t_fw + 10.0) if r["t_s"] < 105.0]
+    assert leg and min(-r["down_m"] for r in leg) > 15.0                       # wing-borne, not falling
+    assert 12.0 < min(r["airspeed_m_s"] for r in leg) and max(r["airspeed_m_s"] for r in leg) < 26.0
+    assert max(abs(r["pitch_deg"]) for r in leg) < 30.0                        # nose near the horizon
+
+
+def test_arduplane_takes_the_tiltwing_off_vertically(tmp_path):
+    """Armed on the ground, the plan's VTOL take-off to 20 m: above 18 m within 15 s of arming; the
+    lift-off pitches the nose up (ArduPilot's mixer takes the four rotors as equal, the front ones
+    run at 80 %: measured 25-38 deg), then level within 10 deg from 5 s after arming to the end of
+    the take-off item (60 s of flight in all)."""
+    code, s, rows, texts = _fly(tmp_path, "tiltwing", 60.0)
+    assert code in (0, 1), s["message"]
+    assert "Throttle armed" in texts
+    t_arm = texts["Throttle armed"]             # ArduPilot's clock: the simulation's in lockstep
+    t_done = texts["Mission: 3 WP"]             # the take-off item done, the next one begun
+    assert t_done - t_arm < 15.0
+    climb = [r for r in rows if t_arm <= r["t_s"] <= t_done]
+    assert max(-r["down_m"] for r in climb) > 18.0
+    assert max(max(abs(r["pitch_deg"]), abs(r["roll_deg"])) for r in climb) < 45.0
+    settled = [r for r in climb if r["t_s"] >= t_arm + 5.0]
+    assert settled and max(max(abs(r["pitch_deg"]), abs(r["roll_deg"])) for r in settled) < 10.0
