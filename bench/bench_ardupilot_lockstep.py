@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import socket
-import struct
 import sys
 import tempfile
 import time

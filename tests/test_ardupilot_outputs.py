@@ -92,14 +92,14 @@ def test_tiltwing_motors_are_ardupilots_quad_x():
         assert raw["propulsion"][f"spin_{j}_nd"]["value"] == spin, fn
     _, params = load_for(v)
     mask = int(params["Q_TILT_MASK"])
-    assert mask & 0b1010 == 0b1010          # motors 2 and 4, on the wing, tilt
+    assert mask == 0b1010                   # motors 2 and 4, on the wing, tilt; the canard's do not
 
 
 def test_full_and_no_throttle_are_the_motors_ends():
     v = load_vehicle("tiltwing")
     names = v.actuator_names
     u = _commands(v, {1: 2000, 2: 2000, 3: 1000, 4: 1500})
-    assert u[names.index("motor_3")] == pytest.approx(0.8)      # front rotors: ESC endpoint 80 %
+    assert u[names.index("motor_3")] == pytest.approx(1.0)
     assert u[names.index("motor_2")] == pytest.approx(1.0)
     assert u[names.index("motor_4")] == pytest.approx(0.0)
     assert u[names.index("motor_1")] == pytest.approx(0.5)

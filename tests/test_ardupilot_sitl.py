@@ -1,11 +1,12 @@
 """Flights with the real ArduPlane SITL (``$ARDUPILOT_ARDUPLANE`` or ``../shared/ardupilot/arduplane``)
 through ``vtol-sitl fly --autopilot ardupilot``, skipped with the reason when there is none.
 
-What ArduPilot flies today (docs/ardupilot.md): both vehicles take off vertically from the shipped
-plan; the tailsitter transitions to fixed-wing and flies the plan's legs wing-borne. The back
-transitions and the tilt-wing's fixed-wing flight are not yet tuned, so these flights stop before.
+What ArduPilot flies today (docs/ardupilot.md): the tilt-wing flies the shipped plan to its end;
+the tailsitter takes off, transitions and flies the plan's legs wing-borne (its landing after the
+back transition is not tuned yet, so its flight stops before).
 """
 import json
+import math
 import socket
 import subprocess
 import sys
@@ -41,6 +42,17 @@ def _free_instance() -> int:
 
 
 def _fly(tmp_path, vehicle: str, duration_s: float) -> tuple[int, dict, list[dict], dict[str, float]]:
+    """One flight; flown again once if ArduPlane itself aborted ("Floating point exception": seen in
+    2 of about 15 flights, about 25 s into the run, as MAVSDK connects; ArduPilot's side, cause not
+    found yet: docs/ardupilot.md)."""
+    for attempt in range(2):
+        code, summary, rows, texts = _fly_once(tmp_path / f"try{attempt}", vehicle, duration_s)
+        if "Floating point exception" not in summary.get("message", ""):
+            break
+    return code, summary, rows, texts
+
+
+def _fly_once(tmp_path, vehicle: str, duration_s: float) -> tuple[int, dict, list[dict], dict[str, float]]:
     out = tmp_path / "fly"
     p = subprocess.run([sys.executable, "-m", "sitl.cli", "fly", "--vehicle", vehicle, "--autopilot", "ardupilot",
                         "--ardupilot", str(BINARY), "--max-speed", "--instance", str(_free_instance()),
@@ -76,9 +88,8 @@ def test_arduplane_flies_the_tailsitter_up_and_over_to_fixed_wing(tmp_path):
 
 def test_arduplane_takes_the_tiltwing_off_vertically(tmp_path):
     """Armed on the ground, the plan's VTOL take-off to 20 m: above 18 m within 15 s of arming; the
-    lift-off pitches the nose up (ArduPilot's mixer takes the four rotors as equal, the front ones
-    run at 80 %: measured 25-38 deg), then level within 10 deg from 5 s after arming to the end of
-    the take-off item (60 s of flight in all)."""
+    lift-off pitches the nose up (measured 12 deg; 25-38 deg when the front rotors ran at 80 %), then
+    level within 10 deg from 5 s after arming to the end of the take-off item (60 s of flight in all)."""
     code, s, rows, texts = _fly(tmp_path, "tiltwing", 60.0)
     assert code in (0, 1), s["message"]
     assert "Throttle armed" in texts
@@ -90,3 +101,21 @@ def test_arduplane_takes_the_tiltwing_off_vertically(tmp_path):
     assert max(max(abs(r["pitch_deg"]), abs(r["roll_deg"])) for r in climb) < 45.0
     settled = [r for r in climb if r["t_s"] >= t_arm + 5.0]
     assert settled and max(max(abs(r["pitch_deg"]), abs(r["roll_deg"])) for r in settled) < 10.0
+
+
+def test_arduplane_flies_the_tiltwing_through_the_shipped_plan(tmp_path):
+    """Take-off, transition, the four legs wing-borne, back transition and VTOL landing, judged by
+    the truth and the plan's criteria (PX4's test bounds). ArduPilot flies the legs with its VTOL
+    assist on (the front rotors carry the nose), so its VTOL state stays "transition to FW" most of
+    the time and the plan's "fixed-wing flight reached" is not asked of it here (docs/ardupilot.md);
+    the wing-borne flight is: 20+ m/s on every leg, within 5 m of the plan's 30 m."""
+    code, s, rows, texts = _fly(tmp_path, "tiltwing", 400.0)
+    crit = {c["name"]: c for c in s["mission"]["criteria"]}
+    assert crit["mission finished"]["ok"] and crit["landed within 5 m of the landing item"]["ok"], s["message"]
+    assert all(c["ok"] for n, c in crit.items() if n.startswith("altitude lost")), crit
+    legs = [r for r in rows if texts["Mission: 4 WP"] <= r["t_s"] <= texts["Mission: 7 VTOLLand"]]
+    assert legs and min(r["airspeed_m_s"] for r in legs) > 20.0
+    assert max(abs(-r["down_m"] - 30.0) for r in legs) < 5.0
+    assert "Land complete" in texts
+    end = rows[-1]
+    assert math.hypot(end["north_m"], end["east_m"]) < 5.0 and -end["down_m"] < 1.0
