@@ -1,9 +1,7 @@
 """Flights with the real ArduPlane SITL (``$ARDUPILOT_ARDUPLANE`` or ``../shared/ardupilot/arduplane``)
 through ``vtol-sitl fly --autopilot ardupilot``, skipped with the reason when there is none.
 
-What ArduPilot flies today (docs/ardupilot.md): the tilt-wing flies the shipped plan to its end;
-the tailsitter takes off, transitions and flies the plan's legs wing-borne (its landing after the
-back transition is not tuned yet, so its flight stops before).
+What ArduPilot flies today (docs/ardupilot.md): both vehicles fly the shipped plan to its end.
 """
 import json
 import math
@@ -71,19 +69,21 @@ def _after(rows, t0):
     return [r for r in rows if r["t_s"] >= t0]
 
 
-def test_arduplane_flies_the_tailsitter_up_and_over_to_fixed_wing(tmp_path):
-    """The plan's VTOL take-off to 20 m, the transition and its first leg wing-borne at 14-25 m/s
-    (AIRSPEED_MIN..MAX), 110 s of flight; the run stops there (--duration), cleanly."""
-    code, s, rows, texts = _fly(tmp_path, "tailsitter", 110.0)
-    assert code in (0, 1), s["message"]          # 1: the plan had not finished at --duration
-    assert s["source"]["frames"] > 100_000 and s["source"]["frame_rate_hz"] == 1000
-    assert s["source"]["restarts"] == 0 and s["source"]["bad_packets"] == 0
-    assert "Transition FW done" in texts and any(t.startswith("Reached waypoint #3") for t in texts)
-    t_fw = next(r["t_s"] for r in rows if r["airspeed_m_s"] > 14.0)
-    leg = [r for r in _after(rows, t_fw + 10.0) if r["t_s"] < 105.0]
-    assert leg and min(-r["down_m"] for r in leg) > 15.0                       # wing-borne, not falling
-    assert 12.0 < min(r["airspeed_m_s"] for r in leg) and max(r["airspeed_m_s"] for r in leg) < 26.0
-    assert max(abs(r["pitch_deg"]) for r in leg) < 30.0                        # nose near the horizon
+def test_arduplane_flies_the_tailsitter_through_the_shipped_plan(tmp_path):
+    """Take-off standing on its tail, the transition, the four legs wing-borne at 12-26 m/s
+    (AIRSPEED_MIN..MAX), the back transition and the vertical landing: the plan's criteria (PX4's
+    test bounds, fixed-wing reached) and the truth (landed upright where it took off)."""
+    code, s, rows, texts = _fly(tmp_path, "tailsitter", 400.0)
+    assert code == 0, s["message"]
+    assert s["source"]["frame_rate_hz"] == 1000 and s["source"]["restarts"] == 0 and s["source"]["bad_packets"] == 0
+    assert all(c["ok"] for c in s["mission"]["criteria"]), s["mission"]["criteria"]
+    assert "Transition FW done" in texts and "Transition VTOL done" in texts and "Land complete" in texts
+    legs = [r for r in rows if texts["Mission: 4 WP"] <= r["t_s"] <= texts["Mission: 7 VTOLLand"]]
+    assert legs and 12.0 < min(r["airspeed_m_s"] for r in legs) and max(r["airspeed_m_s"] for r in legs) < 26.0
+    assert max(abs(r["pitch_deg"]) for r in legs) < 30.0                       # on the wing, nose near the horizon
+    end = rows[-1]
+    assert math.hypot(end["north_m"], end["east_m"]) < 5.0 and -end["down_m"] < 1.0
+    assert end["pitch_deg"] > 80.0                                             # standing on its tail again
 
 
 def test_arduplane_takes_the_tiltwing_off_vertically(tmp_path):
