@@ -10,7 +10,9 @@ run's ``summary.json`` (the mission's verdict).  Prints a Markdown table (and wr
     python bench/missions_campaign.py --autopilot builtin --runs 10 --max-speed --parallel 2 --out /tmp/builtin
 
 ``--autopilot px4`` (the default) needs a PX4 SITL build (``$PX4_BUILD_DIR`` or
-``../shared/px4/px4_sitl_default``); ``builtin`` needs nothing.
+``../shared/px4/px4_sitl_default``), ``ardupilot`` an ArduPlane SITL binary (``$ARDUPILOT_ARDUPLANE``
+or ``../shared/ardupilot/arduplane``; the ``plan`` case: the scripts have no ArduPilot branch yet);
+``builtin`` needs nothing.
 """
 from __future__ import annotations
 
@@ -40,7 +42,8 @@ def _fly(vehicle: str, case: str, run: int, instance: int, pace: list[str], auto
     d = out / f"{vehicle}_{case}_{run:02d}"
     cmd = [sys.executable, "-c", "import sys; from sitl.cli import main; sys.exit(main())", "fly",
            "--vehicle", vehicle, "--autopilot", autopilot, kind, str(path), "--instance", str(instance),
-           "--out", str(d), "--quiet", *(["--px4-build", str(build)] if build else []), *pace]
+           "--out", str(d), "--quiet",
+           *([("--ardupilot" if autopilot == "ardupilot" else "--px4-build"), str(build)] if build else []), *pace]
     t0 = time.monotonic()
     p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=3600)
     wall = time.monotonic() - t0
@@ -98,7 +101,7 @@ def table(results: list[dict], pace: str, autopilot: str = "px4") -> str:
         rows.append(f"| {vehicle} | {case} | {passed}/{len(rs)} | {_span(fw)} | {_span(front)} | {_span(back)} | "
                     f"{_span(land)} | {_span(disarm, '{:.0f}')} | {_span(xt, '{:.1f}')} | "
                     f"{_span([r['wall_s'] for r in rs], '{:.0f}')} | {rtf_text} | {'; '.join(why) or '-'} |")
-    who = "PX4" if autopilot == "px4" else "Built-in autopilot"
+    who = {"px4": "PX4", "ardupilot": "ArduPilot"}.get(autopilot, "Built-in autopilot")
     return f"{who} VTOL cases, {pace}, {len(results)} flights\n\n" + "\n".join(rows)
 
 
@@ -110,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--max-speed", action="store_true")
     ap.add_argument("--vehicles", default="tailsitter,tiltwing")
     ap.add_argument("--cases", default=",".join(CASES))
-    ap.add_argument("--autopilot", default="px4", choices=("px4", "builtin"))
+    ap.add_argument("--autopilot", default="px4", choices=("px4", "builtin", "ardupilot"))
     ap.add_argument("--parallel", type=int, default=1)
     ap.add_argument("--first-instance", type=int, default=FIRST_INSTANCE,
                     help="PX4 instances from this one (two campaigns side by side: 1 and 7)")
@@ -125,6 +128,12 @@ def main(argv: list[str] | None = None) -> int:
         build = find_build()
         if build is None:
             ap.error("no PX4 SITL build: set PX4_BUILD_DIR (or put one at ../shared/px4/px4_sitl_default)")
+        build = build.root
+    if args.autopilot == "ardupilot":
+        from sitl.ardupilot.launcher import find_arduplane
+        build = find_arduplane()
+        if build is None:
+            ap.error("no ArduPlane SITL binary: set ARDUPILOT_ARDUPLANE (or put one at ../shared/ardupilot/arduplane)")
     pace = ["--max-speed"] if args.max_speed or args.speed_factor is None else ["--speed-factor", f"{args.speed_factor:g}"]
     pace_text = "max speed" if pace == ["--max-speed"] else f"speed factor {args.speed_factor:g}"
     jobs = [(v, c, k) for k in range(1, args.runs + 1) for v in args.vehicles.split(",") for c in args.cases.split(",")]
@@ -135,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     def work(job):
         inst = free.pop()
         try:
-            r = _fly(*job, inst, pace, args.autopilot, build.root if build else None, args.out)
+            r = _fly(*job, inst, pace, args.autopilot, build, args.out)
         finally:
             free.append(inst)
         mark = "ok " if r["exit"] == 0 else f"FAIL ({r['exit']})"
