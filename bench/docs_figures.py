@@ -11,7 +11,10 @@ script replaces what is between with what it measures here, and leaves everythin
 * ``builtin_summary`` (README) and ``builtin_results`` (docs/autopilot.md): the same for the
   built-in autopilot (``bench/missions_campaign.py --autopilot builtin --md FILE``, ``--builtin FILE``);
 * ``lockstep`` (docs/px4.md): the output of ``bench/bench_px4_lockstep.py`` (``--lockstep FILE``);
-* ``sweep`` (docs/ci.md): ``bench/bench_sweep.py``'s output and a sweep's ``summary.md`` (``--sweep FILE``).
+* ``sweep`` (docs/ci.md): ``bench/bench_sweep.py``'s output and a sweep's ``summary.md`` (``--sweep FILE``);
+* ``ardupilot_results``, ``ardupilot_lockstep`` (docs/ardupilot.md): ``bench/missions_campaign.py
+  --autopilot ardupilot --md FILE`` (``--ardupilot FILE``) and ``bench/bench_ardupilot_lockstep.py``'s
+  output (``--ardupilot-lockstep FILE``).
 
     python bench/docs_figures.py [--px4 CAMPAIGN.md ...] [--builtin CAMPAIGN.md ...] [--lockstep LOCKSTEP.txt]
                                  [--check]
@@ -153,6 +156,10 @@ def main() -> int:
     ap.add_argument("--px4", type=Path, action="append", default=[], help="a table from bench/missions_campaign.py --md")
     ap.add_argument("--builtin", type=Path, action="append", default=[],
                     help="a table from bench/missions_campaign.py --autopilot builtin --md")
+    ap.add_argument("--ardupilot", type=Path, action="append", default=[],
+                    help="a table from bench/missions_campaign.py --autopilot ardupilot --md (docs/ardupilot.md)")
+    ap.add_argument("--ardupilot-lockstep", type=Path, action="append", default=[],
+                    help="the output of bench/bench_ardupilot_lockstep.py (docs/ardupilot.md)")
     ap.add_argument("--lockstep", type=Path, help="the output of bench/bench_px4_lockstep.py")
     ap.add_argument("--sweep", type=Path, action="append", default=[],
                     help="the output of bench/bench_sweep.py, a sweep's summary.md (docs/ci.md)")
@@ -160,7 +167,8 @@ def main() -> int:
     ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a block would change")
     args = ap.parse_args()
     blocks: dict[str, dict[str, str]] = {"README.md": {}, "docs/controller.md": {}, "docs/px4.md": {},
-                                         "docs/tiltwing_transition.md": {}, "docs/autopilot.md": {}, "docs/ci.md": {}}
+                                         "docs/tiltwing_transition.md": {}, "docs/autopilot.md": {}, "docs/ci.md": {},
+                                         "docs/ardupilot.md": {}}
     if not args.no_runs:
         blocks["README.md"]["quickstart"] = quickstart()
         blocks["docs/controller.md"]["builtin"], blocks["docs/tiltwing_transition.md"]["table2"] = builtin()
@@ -170,6 +178,10 @@ def main() -> int:
     if args.builtin:
         blocks["README.md"]["builtin_summary"] = px4_summary(args.builtin)
         blocks["docs/autopilot.md"]["builtin_results"] = px4_results(args.builtin)
+    if args.ardupilot:
+        blocks["docs/ardupilot.md"]["ardupilot_results"] = px4_results(args.ardupilot)
+    if args.ardupilot_lockstep:
+        blocks["docs/ardupilot.md"]["ardupilot_lockstep"] = "\n\n".join(lockstep(f) for f in args.ardupilot_lockstep)
     if args.lockstep:
         blocks["docs/px4.md"]["lockstep"] = lockstep(args.lockstep)
     if args.sweep:
