@@ -389,6 +389,7 @@ def fly(opts: FlyOptions) -> int:
 
     from .px4.launcher import Px4Build, Px4Error, Px4Process
     from .runner import build, clear_outputs
+
     check_options(opts)
     kind = vehicle_kind(opts.vehicle, "vtol-sitl fly --vehicle")
     if opts.autopilot == "builtin":
