@@ -285,6 +285,25 @@ def test_reply_of_the_vehicle_at_rest_level_reads_minus_g(tiltwing):
     assert all(math.isfinite(v) for k, val in got.items() for v in (val if isinstance(val, list) else [val]))
 
 
+def test_wind_is_the_vehicles_steady_wind_after_velocity(tiltwing):
+    """``wind=True`` sends ``velocity_wind``: the vehicle's steady wind (``Vehicle.mean_wind_N``, as
+    set by its environment), placed after ``velocity`` so that ArduPilot's strstr finds each."""
+    from vehicle_models.vehicle import Environment
+    tiltwing.set_environment(Environment(wind_ned_m_s=(3.0, -1.5, 0.0)))
+    try:
+        b = JsonBridge(tiltwing, [], 1000, port=0, wind=True)
+        try:
+            raw = b._reply(1_000_000, tiltwing.initial_state(on_ground=True))
+        finally:
+            b.close()
+    finally:
+        tiltwing.set_environment(Environment())
+    got = ArduPilotReader().feed(raw)
+    assert got["velocity_wind"] == pytest.approx([3.0, -1.5, 0.0])
+    assert got["velocity"] == pytest.approx([0.0, 0.0, 0.0], abs=1e-9)
+    assert raw.index(b'"velocity":') < raw.index(b'"velocity_wind":')
+
+
 # --- PWM -> commands -------------------------------------------------------------------------
 def test_pwm_mapping_follows_srv_channel_ranges():
     """Motor: 0..1 over min..max (SRV_Channel range outputs); servo: -1..1 around trim, each side
@@ -339,8 +358,7 @@ class StubVehicle:
     def command_vector(self, commands):
         return np.zeros(len(self.actuators))
 
-    def mean_wind_N(self):
-        return np.zeros(3)
+    mean_wind_N = np.zeros(3)      # Vehicle.mean_wind_N: the steady wind, an array
 
     def outputs(self, t, x, u):
         o = np.zeros(S.OUT_N)

@@ -124,3 +124,26 @@ def test_sensor_faults_are_refused_for_the_builtin_controller(tmp_path):
            "faults": [{"t_s": 1.0, "unit": "sensor_gps", "type": "off"}]}
     with pytest.raises(ConfigError, match="flies the true state"):
         parse_scenario(raw, tmp_path / "s.toml")
+
+
+def test_a_wrong_gps_is_offset_by_its_bias_in_metres(tmp_path):
+    """At rest with no noise: fixes after a ``wrong`` fault with bias [10, -5, 2] m (N, E, D) sit
+    10 m north, 5 m west and 2 m lower than before (metres from degrees with the WGS-84 radii of
+    curvature at the home latitude, an independent closed form), to 1 cm (HIL_GPS carries 1e-7 deg
+    and mm)."""
+    import math
+    faults = [{"t_s": 0.55, "unit": "sensor_gps", "type": "wrong", "bias": [10.0, -5.0, 2.0]}]
+    br = Bridge(tmp_path, max_speed=True, duration_s=1.2, noise=(), gps_delay_s=0.0, faults=faults)
+    _, gps, _ = collect(br)
+    before = [g for g in gps if (g.time_usec - GPS_EPOCH_UNIX_US) * 1e-6 < 0.55]
+    after = [g for g in gps if (g.time_usec - GPS_EPOCH_UNIX_US) * 1e-6 > 0.55]
+    assert before and after
+    a, b = before[-1], after[-1]
+    lat = math.radians(a.lat * 1e-7)
+    e2, a_m = 6.69437999014e-3, 6378137.0
+    r_m = a_m * (1 - e2) / (1 - e2 * math.sin(lat) ** 2) ** 1.5
+    r_n = a_m / math.sqrt(1 - e2 * math.sin(lat) ** 2)
+    north = math.radians((b.lat - a.lat) * 1e-7) * r_m
+    east = math.radians((b.lon - a.lon) * 1e-7) * r_n * math.cos(lat)
+    assert north == pytest.approx(10.0, abs=0.02) and east == pytest.approx(-5.0, abs=0.02)
+    assert (b.alt - a.alt) * 1e-3 == pytest.approx(-2.0, abs=0.002)

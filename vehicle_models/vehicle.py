@@ -82,6 +82,23 @@ def _actuator_once(r: ParamReader, k: str, names: list[str], used: set[str]) -> 
     return name
 
 
+def _whole_once(r: ParamReader, key: str, lo: int, hi: int, used: set[int]) -> int:
+    """``key``: a whole number in lo..hi not used by an earlier row (added to ``used``)."""
+    v = r.float(key, lo, hi)
+    if v != int(v) or int(v) in used:
+        raise ConfigError(r.path, key, f"a whole number in {lo}..{hi} used once, got {v:g}")
+    used.add(int(v))
+    return int(v)
+
+
+def _scale_offset(r: ParamReader, k: str) -> tuple[float, float]:
+    """Row ``k``'s ``scale_nd`` (non-zero, |scale| <= 10) and ``offset_nd`` (default 0)."""
+    scale = r.float(k + "scale_nd", -10.0, 10.0)
+    if scale == 0.0:
+        raise ConfigError(r.path, k + "scale_nd", "a non-zero scale")
+    return scale, r.float(k + "offset_nd", -10.0, 10.0) if (k + "offset_nd") in r.values else 0.0
+
+
 def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: str = "px4") -> ControlMap | None:
     """Read ``[prefix]`` (``airframe``) and its ``[[prefix.output]]`` rows, or None if absent.
 
@@ -101,15 +118,9 @@ def read_control_map(r: ParamReader, actuators: Sequence[S.Actuator], prefix: st
     for i in range(n):
         k = f"{prefix}.output[{i}]."
         name = _actuator_once(r, k, names, used_act)
-        idx = r.float(k + "control_index_nd", 0, N_CONTROLS - 1)
-        if idx != int(idx) or int(idx) in used_idx:
-            raise ConfigError(r.path, k + "control_index_nd", f"a whole number in 0..{N_CONTROLS - 1} used once, got {idx:g}")
-        scale = r.float(k + "scale_nd", -10.0, 10.0)
-        if scale == 0.0:
-            raise ConfigError(r.path, k + "scale_nd", "a non-zero scale")
-        offset = r.float(k + "offset_nd", -10.0, 10.0) if (k + "offset_nd") in r.values else 0.0
-        used_idx.add(int(idx))
-        channels.append(ControlChannel(int(idx), names.index(name), scale, offset))
+        idx = _whole_once(r, k + "control_index_nd", 0, N_CONTROLS - 1, used_idx)
+        scale, offset = _scale_offset(r, k)
+        channels.append(ControlChannel(idx, names.index(name), scale, offset))
     return ControlMap(airframe, tuple(channels), board)
 
 
@@ -147,19 +158,13 @@ def read_ardupilot_map(r: ParamReader, actuators: Sequence[S.Actuator]) -> Ardup
     for i in range(n):
         k = f"ardupilot.output[{i}]."
         name = _actuator_once(r, k, names, used_act)
-        servo = r.float(k + "servo_nd", 1, 32)
-        if servo != int(servo) or int(servo) in used_servo:
-            raise ConfigError(r.path, k + "servo_nd", f"a whole number in 1..32 used once, got {servo:g}")
+        servo = _whole_once(r, k + "servo_nd", 1, 32, used_servo)
         function = r.float(k + "function_nd", 1, 200)
         kind = r.str(k + "kind")
         if kind not in ("range", "angle"):
             raise ConfigError(r.path, k + "kind", f"'range' or 'angle', got {kind!r}")
-        scale = r.float(k + "scale_nd", -10.0, 10.0)
-        if scale == 0.0:
-            raise ConfigError(r.path, k + "scale_nd", "a non-zero scale")
-        offset = r.float(k + "offset_nd", -10.0, 10.0) if (k + "offset_nd") in r.values else 0.0
-        used_servo.add(int(servo))
-        outs.append(ServoOutput(int(servo), int(function), names.index(name), kind, scale, offset))
+        scale, offset = _scale_offset(r, k)
+        outs.append(ServoOutput(servo, int(function), names.index(name), kind, scale, offset))
     return ArdupilotMap(r.str("ardupilot.params"), tuple(outs), board)
 
 

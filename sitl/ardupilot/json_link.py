@@ -340,7 +340,7 @@ class JsonBridge:
         self.rng_axis_A = tuple(float(c) for c in ax)
         self.board_q_BA = None if board_q_BA is None or tuple(board_q_BA) == _IDENTITY_Q else tuple(board_q_BA)
         self.template = reply_template(airspeed, wind, self.rng_max_m is not None)
-        self.wind_N = vehicle.mean_wind_N() if wind else None
+        self.wind_N = vehicle.mean_wind_N if wind else None        # Vehicle's live steady wind (a property)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         port = json_port(instance) if port is None else port
         try:

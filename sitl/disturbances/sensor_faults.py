@@ -22,14 +22,14 @@ sensors (the built-in controller flies the true state).
 """
 from __future__ import annotations
 
-import math
+from dataclasses import replace
 
 import numpy as np
 
 from vehicle_models.atmosphere import pressure_altitude_m
 from vehicle_models.jit import jit_inline
 
-from ..sensors import M_ACCEL, M_DIFF_PRESSURE, M_GYRO, M_MAG, M_N, M_PRESSURE, M_PRESSURE_ALT
+from ..sensors import M_ACCEL, M_DIFF_PRESSURE, M_GYRO, M_MAG, M_N, M_PRESSURE, M_PRESSURE_ALT, flat_earth_geodetic
 
 SENSOR_TYPES = ("ok", "off", "stuck", "wrong", "garbage", "delayed")
 MODE = {t: i for i, t in enumerate(SENSOR_TYPES)}
@@ -194,26 +194,16 @@ class GpsFaults:
         if f.type == "off" or fix is None:
             return None
         if f.type == "stuck":
-            return None if self.last is None else type(fix)(fix.t_us, *self._fields(self.last)[1:])
+            return None if self.last is None else replace(self.last, t_us=fix.t_us)
         if f.type == "wrong":
             dn, de, dd = _vector(f.bias, 3)
         else:                       # garbage
             dn, de, dd = (f.sigma * v for v in stream.take(3))
-        out = _offset(fix, dn, de, dd)
+        # the fix moved by (north, east, down) about itself (the sensors' WGS-84 tangent plane)
+        lat, lon, alt = flat_earth_geodetic(fix.lat_deg, fix.lon_deg, fix.alt_msl_m, dn, de, dd)
+        out = replace(fix, lat_deg=lat, lon_deg=lon, alt_msl_m=alt)
         self.last, self.last_t_us = out, fix.t_us
         return out
-
-    @staticmethod
-    def _fields(fix):
-        return fix.t_us, fix.lat_deg, fix.lon_deg, fix.alt_msl_m, fix.vel_ned_m_s
-
-
-def _offset(fix, dn_m: float, de_m: float, dd_m: float):
-    """``fix`` moved by (north, east, down) metres (the local sphere's radius: the offset is small)."""
-    r = 6371008.8
-    lat = fix.lat_deg + math.degrees(dn_m / r)
-    lon = fix.lon_deg + math.degrees(de_m / (r * math.cos(math.radians(fix.lat_deg))))
-    return type(fix)(fix.t_us, lat, lon, fix.alt_msl_m - dd_m, fix.vel_ned_m_s)
 
 
 def check_sensor_fault(f) -> str | None:
