@@ -11,7 +11,7 @@ run's ``summary.json`` (the mission's verdict).  Prints a Markdown table (and wr
 
 ``--autopilot px4`` (the default) needs a PX4 SITL build (``$PX4_BUILD_DIR`` or
 ``../shared/px4/px4_sitl_default``), ``ardupilot`` an ArduPlane SITL binary (``$ARDUPILOT_ARDUPLANE``
-or ``../shared/ardupilot/arduplane``; the ``plan`` case: the scripts have no ArduPilot branch yet);
+or ``../shared/ardupilot/arduplane``; the ``rtl`` and ``plan`` cases: the other scripts have no ArduPilot branch);
 ``builtin`` needs nothing.
 """
 from __future__ import annotations

@@ -141,10 +141,12 @@ class ArdupilotMap:
     params: str                         # the parameter file's name in sitl/ardupilot/params/
     outputs: tuple[ServoOutput, ...]
     board_q_BA: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    scripts: tuple[str, ...] = ()       # Lua scripts' names in sitl/ardupilot/scripts/ (run with SCR_ENABLE 1)
 
 
 def read_ardupilot_map(r: ParamReader, actuators: Sequence[S.Actuator]) -> ArdupilotMap | None:
-    """Read ``[ardupilot]`` (``params``) and its ``[[ardupilot.output]]`` rows, or None if absent.
+    """Read ``[ardupilot]`` (``params``, optionally ``script``: a Lua file in sitl/ardupilot/scripts/) and its ``[[ardupilot.output]]`` rows,
+    or None if absent.
 
     Each row: ``actuator``, ``servo_nd`` (1..32), ``function_nd`` (ArduPilot's SERVOn_FUNCTION),
     ``kind`` ("range" or "angle", how ArduPilot's SRV_Channel turns that function into PWM),
@@ -165,7 +167,13 @@ def read_ardupilot_map(r: ParamReader, actuators: Sequence[S.Actuator]) -> Ardup
             raise ConfigError(r.path, k + "kind", f"'range' or 'angle', got {kind!r}")
         scale, offset = _scale_offset(r, k)
         outs.append(ServoOutput(servo, int(function), names.index(name), kind, scale, offset))
-    return ArdupilotMap(r.str("ardupilot.params"), tuple(outs), board)
+    scripts = ()
+    if "ardupilot.script" in r.values:
+        name = r.str("ardupilot.script")
+        if not name.endswith(".lua") or "/" in name:
+            raise ConfigError(r.path, "ardupilot.script", f"a Lua file's name (NAME.lua), got {name!r}")
+        scripts = (name,)
+    return ArdupilotMap(r.str("ardupilot.params"), tuple(outs), board, scripts)
 
 
 class Vehicle:

@@ -11,7 +11,7 @@ from ..fly import (OUTPUTS, Flight, FlyOptions, _finish, _say, fly_scenario, par
                    starter)
 from ..scenario import ARDUPILOT_JSON_BASE_PORT
 from .launcher import ArduPilotError, ArduPilotProcess, locate
-from .params import load_for
+from .params import load_for, vehicle_scripts
 
 FRAME_RATE_HZ = 1000        # the physics' rate and ArduPilot's --rate (SIM_RATE_HZ): whole microseconds
 MAX_SPEEDUP = 100.0         # "--max-speed": ArduPilot's --speedup; the bridge's Python is then the limit
@@ -39,11 +39,12 @@ def fly_ardupilot(opts: FlyOptions, kind: str) -> int:
     clear_outputs(opts.out, OUTPUTS)
     _say(opts, f"{opts.vehicle} with ArduPilot ({binary}); compiling the physics if needed")
     vehicle, x, source = build(sc)       # checks the outputs against the parameter files, binds the port
-    files, _ = load_for(vehicle)
+    files, params = load_for(vehicle)
+    scripts = vehicle_scripts(vehicle, params)
     speed = MAX_SPEEDUP if opts.max_speed else (opts.speed_factor if opts.speed_factor is not None else 1.0)
     proc = ArduPilotProcess(binary, opts.out / "ardupilot", opts.instance, speed,
                             (sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m), files, opts.params,
-                            FRAME_RATE_HZ,
+                            FRAME_RATE_HZ, scripts=scripts,
                             echo=(lambda line: print("  ardupilot: " + line, file=sys.stderr)) if opts.verbose else None)
     flight = Flight(opts, proc, source, opts.duration_s)
     source.peer_exit = flight.peer_exit
@@ -56,4 +57,4 @@ def fly_ardupilot(opts: FlyOptions, kind: str) -> int:
     return _finish(opts, flight, proc, res, extra={
         "ardupilot": str(binary), "ardupilot_workdir": str(proc.workdir),
         "ardupilot_log": str(proc.workdir / "ardupilot.log"), "dataflash": [str(p) for p in proc.ulogs()],
-        "parameter_files": [str(f) for f in files], "statustext": proc.console.texts[-200:]})
+        "parameter_files": [str(f) for f in files], "lua_scripts": [str(f) for f in scripts], "statustext": proc.console.texts[-200:]})

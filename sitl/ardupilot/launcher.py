@@ -6,6 +6,8 @@ eeprom so that the parameter files apply afresh), with:
 
 * ``--defaults`` the project's files for the vehicle (``params/``), then a file of this flight's
   overrides (``--param``, ``SYSID_THISMAV`` = N + 1 as PX4's instances number themselves);
+* the vehicle's Lua scripts (``scripts/``, the vehicle file's ``[ardupilot] script``) copied into
+  the working directory's ``scripts/``, where ArduPilot's SITL runs them;
 * ``--rate`` the physics' frame rate, ``--speedup`` (100 for "as fast as it goes": the bridge is
   then the limit), ``--home lat,lon,alt,heading``;
 * ``--serial0 tcp:0`` (TCP 5760 + 10 N, without waiting for a client: the watcher below connects),
@@ -21,6 +23,7 @@ shutdown command, and a SITL whose physics has gone silent ignores SIGTERM.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -95,11 +98,12 @@ class ArduPilotProcess(AutopilotChild):
 
     def __init__(self, binary: Path, workdir: str | os.PathLike, instance: int, speedup: float,
                  home: tuple[float, float, float], parm_files: list[Path], params: dict[str, str] | None,
-                 rate_hz: int, echo=None):
+                 rate_hz: int, echo=None, scripts: list[Path] = ()):
         self.binary, self.workdir = Path(binary), Path(workdir).resolve()
         self.instance, self.speedup, self.home, self.rate_hz = instance, speedup, home, rate_hz
         self.parm_files = list(parm_files)
         self.params = dict(params or {})
+        self.scripts = list(scripts)
         self.echo = echo
         self.console = ArduPilotConsole()
         self.proc: subprocess.Popen | None = None
@@ -121,11 +125,37 @@ class ArduPilotProcess(AutopilotChild):
                 "--serial0", "tcp:0", "--serial1", f"udpclient:127.0.0.1:{MAVSDK_BASE_PORT + n}",
                 "--serial2", f"udpclient:127.0.0.1:{GCS_PORT}"]
 
+    def _write_dumpstack(self) -> None:
+        """ArduPilot's SITL runs ``sh dumpstack.sh PID`` from its directory when it crashes (a floating
+        point exception, a segfault; HAL_SITL's signal handler) into ``dumpstack.sh_arduplane.PID.out``:
+        with gdb on the PATH, that is a backtrace of every thread."""
+        path = self.workdir / "dumpstack.sh"
+        if shutil.which("gdb") is None:
+            path.unlink(missing_ok=True)
+            return
+        path.write_text("#!/bin/sh\n# written by vtol-sitl: ArduPilot runs this when it crashes\n"
+                        'exec gdb -p "$1" -batch -nx -ex "set pagination off" -ex "thread apply all bt" 2>&1\n')
+
+    def stacks(self) -> list[Path]:
+        """The backtraces of crashes (see :meth:`_write_dumpstack`)."""
+        return sorted(self.workdir.glob("dumpstack.sh_*.out"))
+
+    def describe_exit(self) -> str:
+        stacks = self.stacks()
+        return super().describe_exit() + (f"; its stack: {stacks[-1]}" if stacks else "")
+
     def start(self) -> None:
         self.workdir.mkdir(parents=True, exist_ok=True)
         lines = [f"SYSID_THISMAV {self.instance + 1}   # PX4's numbering of SITL instances (MAV_SYS_ID = N + 1)"]
         lines += [f"{k} {v}   # vtol-sitl fly --param" for k, v in self.params.items()]
         (self.workdir / "vtolsitl_flight.parm").write_text("\n".join(lines) + "\n")
+        self._write_dumpstack()
+        scripts_dir = self.workdir / "scripts"          # ArduPilot's SITL runs ./scripts/*.lua
+        shutil.rmtree(scripts_dir, ignore_errors=True)
+        if self.scripts:
+            scripts_dir.mkdir()
+            for p in self.scripts:
+                shutil.copyfile(p, scripts_dir / p.name)
         log = open(self.workdir / "ardupilot.log", "w", buffering=1)
         cmd = self.command()
         try:

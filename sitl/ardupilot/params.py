@@ -15,6 +15,7 @@ from vehicle_models import ConfigError
 from .json_link import PwmChannel
 
 PARAMS_DIR = Path(__file__).resolve().parent / "params"
+SCRIPTS_DIR = Path(__file__).resolve().parent / "scripts"
 COMMON = "vtolsitl_common.parm"
 # The simulated hardware: every servo's full travel and every ESC's stop..full speed is 1000..2000 us,
 # a servo's mechanical neutral 1500 us (the vehicle file's commands -1..1, 0..1 over it).  ArduPilot's
@@ -50,6 +51,20 @@ def vehicle_parm_files(vehicle) -> list[Path]:
     if not own.is_file():
         raise ConfigError(str(vehicle.path), "ardupilot.params", f"an existing parameter file, got {str(own)!r}")
     return [PARAMS_DIR / COMMON, own]
+
+
+def vehicle_scripts(vehicle, params: dict[str, float]) -> list[Path]:
+    """The Lua scripts the vehicle file names (``[ardupilot] script``), checked: each exists in
+    ``scripts/``, and the parameter files turn scripting on (``SCR_ENABLE 1``) if there are any."""
+    names = vehicle.ardupilot_map.scripts if vehicle.ardupilot_map else ()
+    paths = [SCRIPTS_DIR / n for n in names]
+    for p in paths:
+        if not p.is_file():
+            raise ConfigError(str(vehicle.path), "ardupilot.script", f"a Lua file in {SCRIPTS_DIR}, got {p.name!r}")
+    if paths and params.get("SCR_ENABLE", 0) != 1:
+        raise ConfigError(str(vehicle.path), "ardupilot.script", "SCR_ENABLE 1 in its parameter file (ArduPilot "
+                          "runs no script otherwise)")
+    return paths
 
 
 def pwm_channels(vehicle, params: dict[str, float]) -> list[PwmChannel]:

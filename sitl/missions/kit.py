@@ -4,7 +4,11 @@ A script connects to whatever autopilot is at the URL it is given (``python SCRI
 default ``udpin://0.0.0.0:14540``; ``$VTOL_SITL_SYSTEM_ID``, which ``vtol-sitl fly`` sets, picks one
 system where several autopilots share the port), flies, and reports a verdict; it knows nothing about the
 simulator, so it runs unchanged against PX4 (``vtol-sitl fly --autopilot px4``), against PX4
-launched by hand, or against any autopilot that speaks MAVLink like PX4.
+launched by hand, or against any autopilot that speaks MAVLink like PX4. ArduPilot
+(``--autopilot ardupilot``, read from its HEARTBEAT) takes the same scripts where the kit says a
+thing its way: telemetry rates asked with MAVLink's own command (:meth:`Vehicle._set_rates`), the
+transition to fixed-wing as a switch to CRUISE, bounded by its Q_TRANS_FAIL (:func:`to_fixed_wing`),
+a plan behind a home item (:mod:`sitl.missions.fly_plan`).
 
 * :class:`Vehicle`: the connection and plugins, the autopilot's clock (``time_s``, from its
   telemetry timestamps: in lockstep that is the simulated time, so timeouts and "within 5 s"
@@ -35,6 +39,14 @@ DEFAULT_URL = "udpin://0.0.0.0:14540"
 
 class FlightError(Exception):
     """The flight cannot go on (a command refused, a wait timed out): the script fails with it."""
+
+
+TELEMETRY_RATE_HZ = 20.0
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+# ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD, EXTENDED_SYS_STATE:
+# what MAVSDK's attitude, position, velocity, fixed-wing metrics and VTOL state are made of
+ARDUPILOT_RATE_IDS = (30, 31, 32, 33, 74, 245)
+ARDUPILOT_VTOL_IDS = (245,)
 
 
 def url_from_argv(argv: list[str] | None = None) -> str:
@@ -137,12 +149,8 @@ class Vehicle:
         self.failure = Failure(self.system)
         self.direct = MavlinkDirect(self.system)
         self.system_id = self.system.get_system_id()
-        for rate_set in ("set_rate_position_velocity_ned", "set_rate_position", "set_rate_attitude_quaternion",
-                         "set_rate_fixedwing_metrics", "set_rate_vtol_state"):
-            try:
-                getattr(self.telemetry, rate_set)(20.0)
-            except Exception:
-                pass        # a rate the autopilot does not take: its own default stays
+        self.autopilot = self._autopilot_kind()
+        self._set_rates(TELEMETRY_RATE_HZ)
         # the autopilot's clock as its attitude messages arrive (read in callbacks too)
         self._t_us = 0
 
@@ -160,7 +168,32 @@ class Vehicle:
                 if not self.vtol_changes or self.vtol_changes[-1][1] != name:
                     self.vtol_changes.append((self.time_s(), name))
         self._vtol_handle = self.telemetry.subscribe_vtol_state(on_vtol)
-        self.autopilot = self._autopilot_kind()
+        # every wait counts in the autopilot's clock: have it running before the script starts
+        deadline = time.monotonic() + connect_timeout_s
+        while self._t_us == 0:
+            if time.monotonic() > deadline:
+                raise FlightError(f"no attitude message (the autopilot's clock) within {connect_timeout_s:g} s")
+            time.sleep(0.01)
+
+    def _set_rates(self, rate_hz: float, only_vtol: bool = False) -> None:
+        """Telemetry at ``rate_hz``: MAVSDK's ``set_rate_*`` for PX4; for ArduPilot MAV_CMD_SET_MESSAGE_
+        INTERVAL sent here with its unused parameters 0. MAVSDK leaves them NaN, MAVLink's "unset",
+        and ArduPlane 4.6.2 tests param3 with is_zero(): it denies the request, and its SITL, which
+        traps floating-point exceptions, aborts on the comparison ("Floating point exception", seen
+        in about 1 flight of 10 until SIM_FLOAT_EXCEPT 0)."""
+        if self.autopilot == "ardupilot":
+            ids = ARDUPILOT_VTOL_IDS if only_vtol else ARDUPILOT_RATE_IDS
+            for msg_id in ids:
+                self.command_int(MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, 1e6 / rate_hz, 0.0, 0.0), tries=2)
+            return
+        names = ("set_rate_vtol_state",) if only_vtol else (
+            "set_rate_position_velocity_ned", "set_rate_position", "set_rate_attitude_quaternion",
+            "set_rate_fixedwing_metrics", "set_rate_vtol_state")
+        for name in names:
+            try:
+                getattr(self.telemetry, name)(rate_hz)
+            except Exception:
+                pass        # a rate the autopilot does not take: its own default stays
 
     def _autopilot_kind(self, timeout_s: float = 5.0) -> str:
         """"ardupilot" or "px4" (or "other") from the HEARTBEAT's ``autopilot`` (MAV_AUTOPILOT_ARDUPILOTMEGA 3,
@@ -187,10 +220,7 @@ class Vehicle:
         """EXTENDED_SYS_STATE at 20 Hz, asked again: MAVSDK's Action plugin asks for it at 1 Hz when
         it is enabled (``action_impl.cpp``, fire-and-forget), which can land after the request of
         ``__init__`` (seen: 0.44 s after it) and then delays every VTOL state by up to 1 s."""
-        try:
-            self.telemetry.set_rate_vtol_state(20.0)
-        except Exception:
-            pass
+        self._set_rates(TELEMETRY_RATE_HZ, only_vtol=True)
 
     def vtol_state_reached(self, name: str, since_s: float) -> float | None:
         """The autopilot time the VTOL state first became ``name`` after ``since_s`` (None: not yet)."""
@@ -460,17 +490,52 @@ def to_fixed_wing(v: Vehicle, verdict: Verdict, within_s: float = 5.0) -> float:
     counts it: from the command's acknowledgement (``wait_until_fixedwing`` after the action
     returned); the time from before the command, which adds the acknowledgement's round trip (in
     lockstep: its wall time times the speed factor), is kept as a figure. Returns the autopilot
-    time fixed-wing was reached."""
+    time fixed-wing was reached.
+
+    ArduPilot: CRUISE mode instead (:func:`ardupilot_fixed_wing_mode`), and the bound is its own,
+    Q_TRANS_FAIL, read from it (:func:`ardupilot_transition_limit_s`); PX4's 5 s is PX4's test's."""
+    if v.autopilot == "ardupilot":
+        within_s = ardupilot_transition_limit_s(v, within_s)
     v.fast_vtol_state()
     t_cmd = v.time_s()
     verdict.event(t_cmd, "transition to fixed-wing")
-    v.action.transition_to_fixedwing()
+    if v.autopilot == "ardupilot":
+        ardupilot_fixed_wing_mode(v)
+    else:
+        v.action.transition_to_fixedwing()
     t_ack = v.time_s()
     v.wait(lambda: v.vtol_state_reached("FW", t_ack) is not None, 30.0, "fixed-wing", since=t_ack)
     dt_fw = v.vtol_state_reached("FW", t_ack) - t_ack
     verdict.check(f"fixed-wing within {within_s:g} s", dt_fw <= within_s, dt_fw, within_s, "s")
     verdict.figure("command to fixed-wing (with the acknowledgement)", t_ack + dt_fw - t_cmd, "s")
     return t_ack + dt_fw
+
+
+ARDUPLANE_CRUISE = 7                # ArduPlane's mode number (ArduPlane/mode.h, Mode::Number::CRUISE)
+MAV_CMD_DO_SET_MODE = 176
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+
+
+def ardupilot_fixed_wing_mode(v: Vehicle) -> None:
+    """ArduPilot's way to a fixed-wing flight from a VTOL hover: a fixed-wing mode, here CRUISE
+    (heading and altitude held, at AIRSPEED_CRUISE); ArduPlane's QuadPlane then transitions. Its
+    MAV_CMD_DO_VTOL_TRANSITION (MAVSDK's ``transition_to_fixedwing``) is taken in AUTO only ("VTOL
+    transition only in AUTO", QuadPlane::handle_do_vtol_transition), where it selects how the mission's
+    next items are flown."""
+    result = v.command_int(MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUPLANE_CRUISE, 0.0, 0.0))
+    if result != 0:
+        raise FlightError("ArduPilot did not take CRUISE mode for the transition to fixed-wing "
+                          + ("(no acknowledgement)" if result < 0 else f"(MAV_RESULT {result})"))
+
+
+def ardupilot_transition_limit_s(v: Vehicle, default_s: float) -> float:
+    """ArduPilot's bound on a forward transition, s: its Q_TRANS_FAIL (after it the transition is
+    abandoned, "Transition failed, exceeded time limit"); ``default_s`` when that is 0 (off)."""
+    try:
+        limit = float(v.param.get_param_int("Q_TRANS_FAIL"))     # an AP_Int16 (s)
+    except Exception as e:          # a MAVSDK ParamError: not there, or no answer
+        raise FlightError(f"ArduPilot's Q_TRANS_FAIL: not read ({e})") from None
+    return limit if limit > 0.0 else default_s
 
 
 def return_and_land(v: Vehicle, verdict: Verdict, home, within_s: float = 120.0,
