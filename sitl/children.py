@@ -42,7 +42,12 @@ class AutopilotChild:
 
     def describe_exit(self) -> str:
         code = self.proc.poll() if self.proc else None
-        return f"{self.NAME} exited with code {code} (console {self.workdir / self.LOG}: ... {self._tail(6)})"
+        return (f"{self.NAME} exited with code {code}{self.exit_detail()} "
+                f"(console {self.workdir / self.LOG}: ... {self._tail(6)})")
+
+    def exit_detail(self) -> str:
+        """What the child said about its exit, if it did (": ..."), else ""."""
+        return ""
 
     def failures(self) -> list[str]:
         return []

@@ -714,3 +714,47 @@ def test_real_arduplane_runs_in_lockstep_with_the_bridge(tmp_path):
     assert late and max(max(abs(r), abs(p)) for _, r, p in late) < math.radians(3.0)
     assert 0 in acks, (acks, [t for t in texts if "Arm" in t])       # MAV_RESULT_ACCEPTED: armed
     assert time.perf_counter() - t_wall0 < 60.0
+
+
+def test_working_directory_gets_the_flight_the_scripts_and_a_stack_dumper(tmp_path, monkeypatch):
+    """What ArduPlane finds in its directory: SYSID_THISMAV and the --param overrides; the vehicle's
+    Lua scripts alone in scripts/ (one left by an earlier flight is gone); dumpstack.sh, which its
+    SITL runs on a crash, a gdb backtrace when gdb is on the PATH and absent otherwise."""
+    from sitl.ardupilot import launcher
+    lua = tmp_path / "a.lua"
+    lua.write_text("return\n")
+    work = tmp_path / "work"
+    (work / "scripts").mkdir(parents=True)
+    (work / "scripts" / "old.lua").write_text("stale\n")
+    p = launcher.ArduPilotProcess(Path("/nonexistent/arduplane"), work, 3, 1.0, (47.0, 8.0, 488.0), [],
+                                  {"Q_TRANS_FAIL": "15"}, 1000, scripts=[lua])
+    monkeypatch.setattr(launcher.shutil, "which", lambda name: "/usr/bin/gdb")
+    p.prepare()
+    flight = (work / "vtolsitl_flight.parm").read_text().splitlines()
+    assert flight[0].split()[:2] == ["SYSID_THISMAV", "4"] and flight[1].split()[:2] == ["Q_TRANS_FAIL", "15"]
+    assert sorted(x.name for x in (work / "scripts").iterdir()) == ["a.lua"]
+    assert 'gdb -p "$1"' in (work / "dumpstack.sh").read_text()
+    monkeypatch.setattr(launcher.shutil, "which", lambda name: None)
+    p.scripts = []
+    p.prepare()
+    assert not (work / "dumpstack.sh").exists() and not (work / "scripts").exists()
+    (work / "dumpstack.sh_arduplane.123.out").write_text("#0 ...\n")
+    assert p.stacks() == [work / "dumpstack.sh_arduplane.123.out"]
+    p.prepare()                                  # the next flight in this directory: not its crash
+    assert p.stacks() == []
+
+
+def test_a_crash_is_named_and_its_backtrace_kept_out_of_the_tail():
+    """ArduPilot's SITL crash handler prints "ERROR: ...", then the backtrace dumpstack.sh makes,
+    between its begin and end lines: the error is kept for the exit message, the backtrace is not
+    in the console's last lines (it is in its own file)."""
+    from sitl.ardupilot.launcher import ArduPilotConsole
+    c = ArduPilotConsole()
+    for line in ["Loaded defaults from a.parm", "ERROR: Floating point exception - aborting",
+                 "Running: sh dumpstack.sh 1 >dumpstack.sh_arduplane.1.out 2>&1",
+                 "--------------- begin dumpstack.sh output ----------------", "#0  0x00007f in wait4 ()",
+                 "#1  0x0000 in ?? ()", "-------------- end dumpstack.sh output ----------------",
+                 "Running: sh dumpcore.sh 1"]:
+        c.feed(line + "\n")
+    assert c.crash == "ERROR: Floating point exception - aborting"
+    assert not any(t.startswith("#") for t in c.tail) and c.tail[-1] == "Running: sh dumpcore.sh 1"

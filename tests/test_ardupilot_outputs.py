@@ -138,3 +138,70 @@ def test_each_control_moves_the_vehicle_as_ardupilot_means(name, pwm, axis, domi
     assert d[axis] > 1.0, d                           # rad/s^2: the intended axis, the positive way
     if dominant:
         assert abs(d[axis]) > 2.0 * max(abs(d[i]) for i in range(3) if i != axis), d
+
+
+# --- the tilt-wing's front rotors in fixed-wing flight: the Lua script's law against the physics ------
+def test_tiltwing_has_no_level_trim_without_its_front_rotors():
+    """Why the script exists: with the front rotors stopped (ArduPilot's own fixed-wing flight for
+    motors outside Q_TILT_MASK) no level trim exists from 22 to 29 m/s: the wing runs out of lift."""
+    from sitl.ardupilot.derive import SPEEDS_M_S, TiltwingFixedWing
+    fw = TiltwingFixedWing()
+    for v in SPEEDS_M_S:
+        assert fw.trim(v, lambda w: 0.0).residual > 0.5, v
+
+
+def test_front_rotor_law_trims_the_fixed_wing_envelope():
+    """The script's constants: at its 26 m/s trim the wing rotors fly at WING0 and the front rotors at
+    FRONT0; SLOPE is the wing rotors' pitch moment over the front rotors' there (so a throttle change
+    leaves the pitch balance alone); with the law, level trims exist from 22 to 29 m/s with the
+    elevator well inside its travel."""
+    from sitl.ardupilot.derive import SPEEDS_M_S, TRIM_SPEED_M_S, TiltwingFixedWing, lua_constants
+    c = lua_constants()
+    fw = TiltwingFixedWing()
+    law = lambda w: c["FRONT0"] + c["SLOPE"] * (w - c["WING0"])       # noqa: E731
+    t = fw.trim(TRIM_SPEED_M_S, law)
+    assert t.residual < 1e-6 and abs(t.wing_output - c["WING0"]) < 0.01
+    m = fw.pitch_moments(t)
+    assert m["front"] > 0 > m["wing"] and m["elevator"] > 0               # front rotors nose up, wing rotors down
+    assert -m["wing"] / m["front"] == pytest.approx(c["SLOPE"], rel=0.05)
+    assert c["MIX"] * m["front"] < m["elevator"]                          # the mix adds to the elevator, less than it
+    for v in SPEEDS_M_S:
+        tv = fw.trim(v, law)
+        assert tv.residual < 1e-6 and abs(tv.elevator) < 0.6 and -10.0 < tv.pitch_deg < 10.0, (v, tv)
+
+
+def test_lua_script_drives_only_the_front_motors():
+    """The script overrides SERVO1 and SERVO3, which the parameter file gives quad-X motors 1 and 3,
+    the vehicle file's front rotors (motor_3, motor_4), and reads the wing rotors' functions."""
+    import re
+
+    from sitl.ardupilot.derive import LUA
+    text = LUA.read_text()
+    servos = [int(n) for n in re.search(r"FRONT_SERVOS = \{([0-9, ]+)\}", text)[1].split(",")]
+    wing_funcs = [int(n) for n in re.search(r"K_WING = \{([0-9, ]+)\}", text)[1].split(",")]
+    v = load_vehicle("tiltwing")
+    _, params = load_for(v)
+    by_servo = {o.servo: (o.function, v.actuators[o.actuator].name) for o in v.ardupilot_map.outputs}
+    assert sorted(by_servo[s][1] for s in servos) == ["motor_3", "motor_4"]
+    assert all(params[f"SERVO{s}_FUNCTION"] in (33, 35) for s in servos)
+    assert sorted(by_servo[s][1] for s, (f, _) in by_servo.items() if f in wing_funcs) == ["motor_1", "motor_2"]
+    assert params["SCR_ENABLE"] == 1 and int(params["Q_TILT_MASK"]) == 0b1010   # motors 2 and 4 tilt
+
+
+def test_vehicle_script_must_exist_and_scripting_be_on(tmp_path):
+    from sitl.ardupilot.params import vehicle_scripts
+    src = (ROOT / "vehicle_models" / "tiltwing.toml").read_text()
+    bad = tmp_path / "tiltwing.toml"
+    bad.write_text(src.replace('script = "vtolsitl_tiltwing_front.lua"', 'script = "nowhere.lua"'))
+    v = load_vehicle(str(bad))
+    _, params = load_for(v)
+    with pytest.raises(ConfigError, match="ardupilot.script.*nowhere.lua"):
+        vehicle_scripts(v, params)
+    v = load_vehicle("tiltwing")
+    _, params = load_for(v)
+    assert [p.name for p in vehicle_scripts(v, params)] == ["vtolsitl_tiltwing_front.lua"]
+    with pytest.raises(ConfigError, match="SCR_ENABLE 1"):
+        vehicle_scripts(v, dict(params, SCR_ENABLE=0))
+    bad.write_text(src.replace('script = "vtolsitl_tiltwing_front.lua"', 'script = "../x.lua"'))
+    with pytest.raises(ConfigError, match="a Lua file's name"):
+        load_vehicle(str(bad))

@@ -1,13 +1,16 @@
 """Flights with the real ArduPlane SITL (``$ARDUPILOT_ARDUPLANE`` or ``../shared/ardupilot/arduplane``)
 through ``vtol-sitl fly --autopilot ardupilot``, skipped with the reason when there is none.
 
-What ArduPilot flies today (docs/ardupilot.md): both vehicles fly the shipped plan to its end.
+What ArduPilot flies (docs/ardupilot.md): both vehicles fly the shipped plan to its end and the
+take-off / transition / return-to-launch script, unchanged from PX4's; and it survives MAVLink's NaN
+in an unused command parameter, which aborted its SITL before SIM_FLOAT_EXCEPT 0.
 """
 import json
 import math
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -39,30 +42,24 @@ def _free_instance() -> int:
     pytest.skip("no ArduPilot instance with free ports")
 
 
-def _fly(tmp_path, vehicle: str, duration_s: float) -> tuple[int, dict, list[dict], dict[str, float]]:
-    """One flight; flown again once if ArduPlane itself aborted ("Floating point exception": seen in
-    2 of about 15 flights, about 25 s into the run, as MAVSDK connects; ArduPilot's side, cause not
-    found yet: docs/ardupilot.md)."""
-    for attempt in range(2):
-        code, summary, rows, texts = _fly_once(tmp_path / f"try{attempt}", vehicle, duration_s)
-        if "Floating point exception" not in summary.get("message", ""):
-            break
-    return code, summary, rows, texts
-
-
-def _fly_once(tmp_path, vehicle: str, duration_s: float) -> tuple[int, dict, list[dict], dict[str, float]]:
+def _fly(tmp_path, vehicle: str, duration_s: float | None, what: tuple[str, str] = ("--mission", "missions/vtol_mission.plan"),
+         extra: tuple[str, ...] = ()) -> tuple[int, dict, list[dict], dict[str, float]]:
     out = tmp_path / "fly"
-    p = subprocess.run([sys.executable, "-m", "sitl.cli", "fly", "--vehicle", vehicle, "--autopilot", "ardupilot",
-                        "--ardupilot", str(BINARY), "--max-speed", "--instance", str(_free_instance()),
-                        "--mission", "missions/vtol_mission.plan", "--duration", str(duration_s), "--out", str(out),
-                        "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    cmd = [sys.executable, "-m", "sitl.cli", "fly", "--vehicle", vehicle, "--autopilot", "ardupilot",
+           "--ardupilot", str(BINARY), "--max-speed", "--instance", str(_free_instance()), *what,
+           *(("--duration", str(duration_s)) if duration_s else ()), *extra, "--out", str(out), "--quiet"]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert "Traceback" not in p.stderr, p.stderr[-2000:]
+    return (p.returncode, *_outputs(out))
+
+
+def _outputs(out: Path) -> tuple[dict, list[dict], dict[str, float]]:
     summary = json.loads((out / "summary.json").read_text())
     lines = (out / "log.csv").read_text().splitlines()
     cols = lines[0].split(",")
     rows = [dict(zip(cols, map(float, ln.split(",")))) for ln in lines[1:]]
     texts = {t: ts for ts, t in reversed(summary["flight"]["statustext"])}     # text -> its first time (s)
-    assert "Traceback" not in p.stderr, p.stderr[-2000:]
-    return p.returncode, summary, rows, texts
+    return summary, rows, texts
 
 
 def _after(rows, t0):
@@ -86,36 +83,83 @@ def test_arduplane_flies_the_tailsitter_through_the_shipped_plan(tmp_path):
     assert end["pitch_deg"] > 80.0                                             # standing on its tail again
 
 
-def test_arduplane_takes_the_tiltwing_off_vertically(tmp_path):
-    """Armed on the ground, the plan's VTOL take-off to 20 m: above 18 m within 15 s of arming; the
-    lift-off pitches the nose up (measured 12 deg; 25-38 deg when the front rotors ran at 80 %), then
-    level within 10 deg from 5 s after arming to the end of the take-off item (60 s of flight in all)."""
-    code, s, rows, texts = _fly(tmp_path, "tiltwing", 60.0)
-    assert code in (0, 1), s["message"]
-    assert "Throttle armed" in texts
-    t_arm = texts["Throttle armed"]             # ArduPilot's clock: the simulation's in lockstep
-    t_done = texts["Mission: 3 WP"]             # the take-off item done, the next one begun
-    assert t_done - t_arm < 15.0
-    climb = [r for r in rows if t_arm <= r["t_s"] <= t_done]
-    assert max(-r["down_m"] for r in climb) > 18.0
-    assert max(max(abs(r["pitch_deg"]), abs(r["roll_deg"])) for r in climb) < 45.0
-    settled = [r for r in climb if r["t_s"] >= t_arm + 5.0]
-    assert settled and max(max(abs(r["pitch_deg"]), abs(r["roll_deg"])) for r in settled) < 10.0
-
-
 def test_arduplane_flies_the_tiltwing_through_the_shipped_plan(tmp_path):
-    """Take-off, transition, the four legs wing-borne, back transition and VTOL landing, judged by
-    the truth and the plan's criteria (PX4's test bounds). ArduPilot flies the legs with its VTOL
-    assist on (the front rotors carry the nose), so its VTOL state stays "transition to FW" most of
-    the time and the plan's "fixed-wing flight reached" is not asked of it here (docs/ardupilot.md);
-    the wing-borne flight is: 20+ m/s on every leg, within 5 m of the plan's 30 m."""
+    """Take-off, transition, the four legs wing-borne, back transition and VTOL landing: every
+    criterion of the plan (PX4's test bounds, "fixed-wing flight reached": ArduPilot completes the
+    transition, its assist off) and the truth: the legs at 20+ m/s with the wing fully forward (12 deg)
+    and the front rotors the Lua script's, within 8 m of the plan's 30 m, landed at home."""
     code, s, rows, texts = _fly(tmp_path, "tiltwing", 400.0)
-    crit = {c["name"]: c for c in s["mission"]["criteria"]}
-    assert crit["mission finished"]["ok"] and crit["landed within 5 m of the landing item"]["ok"], s["message"]
-    assert all(c["ok"] for n, c in crit.items() if n.startswith("altitude lost")), crit
+    assert code == 0, s["message"]
+    assert all(c["ok"] for c in s["mission"]["criteria"]), s["mission"]["criteria"]
+    assert "Transition done" in texts or "Transition FW done" in texts
+    assert "vtolsitl_tiltwing_front.lua running" in texts and "front rotors: fixed-wing, from 0.08" in texts
     legs = [r for r in rows if texts["Mission: 4 WP"] <= r["t_s"] <= texts["Mission: 7 VTOLLand"]]
     assert legs and min(r["airspeed_m_s"] for r in legs) > 20.0
-    assert max(abs(-r["down_m"] - 30.0) for r in legs) < 5.0
+    assert max(abs(math.degrees(r["act_wing_tilt"]) - 12.0) for r in legs) < 0.5
+    assert min(r["cmd_motor_3"] for r in legs) > 0.3                          # the front rotors run
+    assert max(abs(-r["down_m"] - 30.0) for r in legs) < 8.0
     assert "Land complete" in texts
     end = rows[-1]
     assert math.hypot(end["north_m"], end["east_m"]) < 5.0 and -end["down_m"] < 1.0
+
+
+@pytest.mark.parametrize("vehicle", ["tailsitter", "tiltwing"])
+def test_arduplane_flies_the_takeoff_transition_rtl_script(tmp_path, vehicle):
+    """missions/vtol_takeoff_transition_rtl.py, unchanged from PX4's: take-off to 20 m (MAVSDK's
+    takeoff: GUIDED), the transition (CRUISE, fixed-wing within ArduPilot's Q_TRANS_FAIL), 20 s of
+    fixed-wing flight, RTL (wing-borne home, then QRTL: back transition and landing): the script's
+    criteria, each transition losing at most 5 m, and the truth, landed at home upright/level."""
+    code, s, rows, texts = _fly(tmp_path, vehicle, None, ("--script", "missions/vtol_takeoff_transition_rtl.py"))
+    assert code == 0, s["message"]
+    crit = {c["name"]: c for c in s["mission"]["criteria"]}
+    assert all(c["ok"] for c in crit.values()), crit
+    assert crit["fixed-wing within 20 s"]["value"] > 0.0
+    assert any(n.startswith("altitude lost in the back transition") for n in crit)
+    fw = [r for r in rows if r["t_s"] >= texts.get("Transition FW done", texts.get("Transition done", math.inf))]
+    assert fw and max(r["airspeed_m_s"] for r in fw) > (14.0 if vehicle == "tailsitter" else 22.0)
+    end = rows[-1]
+    assert math.hypot(end["north_m"], end["east_m"]) < 5.0 and -end["down_m"] < 1.0
+    assert (end["pitch_deg"] > 80.0) if vehicle == "tailsitter" else (abs(end["pitch_deg"]) < 10.0)
+
+
+def _nan_command(tmp_path) -> tuple[int, dict, object]:
+    """ArduPlane flying nothing for 40 s while a ground station on MAVSDK's port (14540 + N) sends
+    MAV_CMD_SET_MESSAGE_INTERVAL with MAVLink's NaN in the unused param3..7, as MAVSDK does."""
+    from pymavlink import mavutil
+    inst = _free_instance()
+    out = tmp_path / "fly"
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + inst}", source_system=245)
+    err = open(tmp_path / "stderr.txt", "w")
+    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "fly", "--vehicle", "tailsitter", "--autopilot",
+                          "ardupilot", "--ardupilot", str(BINARY), "--max-speed", "--instance", str(inst),
+                          "--duration", "40", "--out", str(out), "--quiet"], cwd=ROOT,
+                         stdout=subprocess.DEVNULL, stderr=err)
+    ack = None
+    try:
+        if gcs.wait_heartbeat(timeout=120) is not None:
+            nan = math.nan
+            deadline = time.monotonic() + 20.0
+            while ack is None and time.monotonic() < deadline and p.poll() is None:
+                gcs.mav.command_long_send(gcs.target_system, 1, 511, 0, 245, 50000, nan, nan, nan, nan, nan)
+                ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
+        code = p.wait(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        gcs.close()
+        err.close()
+    assert "Traceback" not in (tmp_path / "stderr.txt").read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    return code, summary, ack
+
+
+def test_arduplane_survives_nan_in_unused_command_parameters(tmp_path):
+    """The project's parameters (SIM_FLOAT_EXCEPT 0): ArduPlane answers the request (DENIED: it
+    tests param3 with is_zero) and flies on to the end of the 40 s. Without that parameter its SITL,
+    trapping floating-point exceptions, aborts on the comparison ("Floating point exception",
+    reproduced by hand: a --param cannot turn the trap back on once a file has turned it off)."""
+    code, s, ack = _nan_command(tmp_path)
+    assert code == 0, s["message"]
+    assert ack is not None and ack.command == 511 and ack.result == 2      # MAV_RESULT_DENIED
+

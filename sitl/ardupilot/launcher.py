@@ -82,9 +82,21 @@ class ArduPilotConsole:
     unknown_params: list = field(default_factory=list)
     tail: deque = field(default_factory=lambda: deque(maxlen=30))
     texts: list = field(default_factory=list)       # every STATUSTEXT, (time_boot_s, text)
+    crash: str | None = None                        # its "ERROR: ..." line when it aborted itself
+    _in_dump: bool = False
 
     def feed(self, line: str) -> None:
-        self.tail.append(line.rstrip())
+        """One console line. The crash handler's "ERROR: ..." is kept; the backtrace it prints
+        (between dumpstack.sh's begin and end lines, also in its own file) stays out of the tail."""
+        line = line.rstrip()
+        if "dumpstack.sh output" in line:
+            self._in_dump = "begin" in line
+            return
+        if self._in_dump:
+            return
+        if line.startswith("ERROR:"):
+            self.crash = line
+        self.tail.append(line)
 
     def status_text(self, t_s: float, text: str) -> None:
         self.texts.append((round(t_s, 3), text))
@@ -140,15 +152,22 @@ class ArduPilotProcess(AutopilotChild):
         """The backtraces of crashes (see :meth:`_write_dumpstack`)."""
         return sorted(self.workdir.glob("dumpstack.sh_*.out"))
 
+    def exit_detail(self) -> str:
+        return f": {self.console.crash}" if self.console.crash else ""
+
     def describe_exit(self) -> str:
         stacks = self.stacks()
         return super().describe_exit() + (f"; its stack: {stacks[-1]}" if stacks else "")
 
-    def start(self) -> None:
+    def prepare(self) -> None:
+        """The working directory as ArduPilot will find it: this flight's parameter overrides, the
+        vehicle's Lua scripts in ``scripts/`` (and none other), ``dumpstack.sh``."""
         self.workdir.mkdir(parents=True, exist_ok=True)
         lines = [f"SYSID_THISMAV {self.instance + 1}   # PX4's numbering of SITL instances (MAV_SYS_ID = N + 1)"]
         lines += [f"{k} {v}   # vtol-sitl fly --param" for k, v in self.params.items()]
         (self.workdir / "vtolsitl_flight.parm").write_text("\n".join(lines) + "\n")
+        for old in (*self.workdir.glob("dumpstack.sh_*.out"), *self.workdir.glob("dumpcore.sh_*.out")):
+            old.unlink()                                 # an earlier flight's crash
         self._write_dumpstack()
         scripts_dir = self.workdir / "scripts"          # ArduPilot's SITL runs ./scripts/*.lua
         shutil.rmtree(scripts_dir, ignore_errors=True)
@@ -156,6 +175,9 @@ class ArduPilotProcess(AutopilotChild):
             scripts_dir.mkdir()
             for p in self.scripts:
                 shutil.copyfile(p, scripts_dir / p.name)
+
+    def start(self) -> None:
+        self.prepare()
         log = open(self.workdir / "ardupilot.log", "w", buffering=1)
         cmd = self.command()
         try:

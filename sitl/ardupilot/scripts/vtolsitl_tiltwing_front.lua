@@ -7,24 +7,26 @@ fixed-wing trim without them: its wing reaches its maximum lift first. Put into 
 instead, ArduPilot would scale their thrust by 1/cos(tilt) in the transition as if they tilted,
 and they do not.
 
-So in fixed-wing flight that is not assisted this script drives them, about the 26 m/s level trim
+So in fixed-wing flight that is not assisted this script drives them about the 26 m/s level trim
 (wing rotors WING0, front rotors FRONT0, elevator +0.36), from the pitch moments there (per unit of
-output: front rotors +60 rad/s^2, wing rotors -16, elevator +11; bench/ardupilot_tiltwing_trim.py):
-  front = FRONT0 + SLOPE (wing - WING0) + MIX elevator
-SLOPE cancels the wing rotors' nose-down moment as TECS moves their throttle; MIX (elevator -1..1,
-positive pitches up) adds to the elevator's pitch moment, half as much again. The output moves at most
-SLEW_PER_S from what they had at the hand-over. In every VTOL mode and in assisted flight ArduPilot's
-own VTOL controller drives them and the script lets go: its override lapses after TIMEOUT_MS.
+output: front rotors +57 rad/s^2, wing rotors -15, elevator +11; python -m sitl.ardupilot.derive,
+which also finds the level trims with this law from 22 to 29 m/s, elevator +0.25..+0.39):
+  front = FRONT0 + SLOPE (wing - WING0) + MIX elevator - KQ q
+SLOPE cancels the wing rotors' nose-down moment as TECS moves their throttle; MIX (ArduPilot's
+elevator output -1..1 about its trim, positive pitches up) adds half as much again to the elevator's
+pitch moment; KQ damps the pitch rate q (rad/s, the AHRS's). The output moves at most SLEW_PER_S from
+what they had at the hand-over. In every VTOL mode and in assisted flight ArduPilot's own VTOL
+controller drives them and the script lets go: its override lapses after TIMEOUT_MS.
 --]]
 local FRONT_SERVOS = {1, 3}   -- SERVO1, SERVO3: quad-X motors 1 and 3 (SERVOn_FUNCTION 33, 35)
 local K_MOTOR1 = 33           -- SRV_Channel::k_motor1: the hand-over starts from its output
 local K_WING = {34, 36}       -- k_motor2, k_motor4: the wing rotors
 local K_ELEVATOR = 19         -- SRV_Channel::k_elevator, scaled -4500..4500
-local FRONT0 = 0.485           -- front rotors' output at the 26 m/s level trim
+local FRONT0 = 0.485          -- front rotors' output at the 26 m/s level trim
 local WING0 = 0.607           -- wing rotors' output there
-local SLOPE = 0.27            -- 16 / 60: the wing rotors' pitch moment over the front rotors'
+local SLOPE = 0.27            -- 15 / 57: the wing rotors' pitch moment over the front rotors'
 local MIX = 0.10              -- per unit of elevator: 6 rad/s^2 beside the elevator's 11
-local KQ = 0.05                -- per rad/s of pitch rate: 3 rad/s^2 per rad/s of damping
+local KQ = 0.05               -- per rad/s of pitch rate: 3 rad/s^2 per rad/s of damping
 local SLEW_PER_S = 3.3        -- output per second: 0.08 to 0.5 in 0.13 s
 local PERIOD_MS = 10
 local TIMEOUT_MS = 50
