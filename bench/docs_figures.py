@@ -14,7 +14,8 @@ script replaces what is between with what it measures here, and leaves everythin
 * ``sweep`` (docs/ci.md): ``bench/bench_sweep.py``'s output and a sweep's ``summary.md`` (``--sweep FILE``);
 * ``ardupilot_results``, ``ardupilot_lockstep`` (docs/ardupilot.md): ``bench/missions_campaign.py
   --autopilot ardupilot --md FILE`` (``--ardupilot FILE``) and ``bench/bench_ardupilot_lockstep.py``'s
-  output (``--ardupilot-lockstep FILE``).
+  output (``--ardupilot-lockstep FILE``); ``ardupilot_derive`` (there): ``python -m sitl.ardupilot.derive``,
+  run now (the tilt-wing's fixed-wing pitch moments and level trims with the front-rotor script).
 
     python bench/docs_figures.py [--px4 CAMPAIGN.md ...] [--builtin CAMPAIGN.md ...] [--lockstep LOCKSTEP.txt]
                                  [--check]
@@ -144,6 +145,14 @@ def lockstep(path: Path) -> str:
     return "```text\n" + path.read_text().rstrip("\n") + "\n```"
 
 
+def ardupilot_derive() -> str:
+    r = subprocess.run([sys.executable, "-m", "sitl.ardupilot.derive"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600)
+    if r.returncode != 0:
+        raise SystemExit(f"docs_figures: sitl.ardupilot.derive failed ({r.returncode}): {r.stderr.strip()}")
+    return "```text\n" + r.stdout.strip() + "\n```"
+
+
 def replace_block(text: str, name: str, body: str) -> str:
     pat = re.compile(rf"(<!-- figures:{name} [^>]*-->\n)(.*?)\n?(<!-- /figures:{name} -->)", re.S)
     if not pat.search(text):
@@ -178,6 +187,7 @@ def main() -> int:
     if args.builtin:
         blocks["README.md"]["builtin_summary"] = px4_summary(args.builtin)
         blocks["docs/autopilot.md"]["builtin_results"] = px4_results(args.builtin)
+    blocks["docs/ardupilot.md"]["ardupilot_derive"] = ardupilot_derive()
     if args.ardupilot:
         blocks["docs/ardupilot.md"]["ardupilot_results"] = px4_results(args.ardupilot)
     if args.ardupilot_lockstep:

@@ -6,13 +6,15 @@ PX4's own VTOL test cases (``test/mavsdk_tests``: "Takeoff and transition and RT
 * take-off to 20 m (``set_takeoff_altitude``), in the air within 45 s, at 20 m (+-1 m) within 30 s;
 * fixed-wing within 5 s of ``transition_to_fixedwing`` (``wait_until_fixedwing(5)``), then 20 s of
   fixed-wing flight;
-* ``return_to_launch``: disarmed within 120 s, landed within 5 m of home;
+* ``return_to_launch``: disarmed within 120 s, landed within 5 m of home, touched down at 3 m/s at
+  most (not PX4's: a fall near home meets "within 5 m");
 * altitude lost in each transition at most 5 m (the front one: from the command until 5 s after
   fixed-wing; the back one: from the start of the transition to multicopter until 5 s after it).
 
 Run: ``python vtol_takeoff_transition_rtl.py [URL]`` (default ``udpin://0.0.0.0:14540``) against any
-PX4-like autopilot, or ``vtol-sitl fly --vehicle V --autopilot px4 --script THIS``.  Times are the
-autopilot's (simulated seconds in lockstep).
+PX4-like autopilot, or ``vtol-sitl fly --vehicle V --autopilot px4|builtin|ardupilot --script THIS``
+(ArduPilot: the kit's branch, sitl/missions/kit.py: the transition by CRUISE mode, within its own
+Q_TRANS_FAIL). Times are the autopilot's (simulated seconds in lockstep).
 """
 import sys
 

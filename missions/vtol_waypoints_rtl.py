@@ -13,7 +13,8 @@
   figure, not judged: PX4's path following (NPFG, its default period) comes back onto a leg over
   hundreds of metres after a turn at its bank limit (47-207 m on these legs, measured), the
   built-in autopilot within 15 m;
-* ``return_to_launch``: disarmed within 120 s, landed within 5 m of home; at most 5 m lost in
+* ``return_to_launch``: disarmed within 120 s, landed within 5 m of home, touched down at 3 m/s at
+  most (not PX4's: a fall near home meets "within 5 m"); at most 5 m lost in
   each transition.
 
 The mission has no landing item (the return does the landing): on PX4, whose VTOL defaults
@@ -27,8 +28,8 @@ Run: ``python vtol_waypoints_rtl.py [URL]`` against any PX4-like autopilot, or
 import math
 import sys
 
-from sitl.missions.kit import (Monitor, check_transitions, return_and_land, run, start_mission, take_off,
-                               to_fixed_wing)
+from sitl.missions.kit import (Monitor, check_touchdown, check_transitions, return_and_land, run, start_mission,
+                               take_off, to_fixed_wing)
 
 ALT_M = 30.0
 TAKEOFF_ALT_M = 20.0
@@ -123,6 +124,7 @@ def fly(v, verdict):
         return_and_land(v, verdict, home)
     finally:
         mon.stop()
+    check_touchdown(verdict, mon.since(t0))
     check_transitions(verdict, mon.since(t0), expect=("TRANSITION_TO_FW", "TRANSITION_TO_MC"))
 
 

@@ -246,3 +246,20 @@ def test_a_vehicle_disarmed_before_the_mission_s_end_fails_at_once_not_after_the
     # a landing that disarms as the mission finishes is a finished mission
     v = _FakePx4(refusals=0, disarm_at=20.0, finished_at=20.5)
     assert v.wait(fly_plan._finished_while_armed(v), 600.0, "mission finished", poll_s=0.0) > 20.0
+
+
+def test_a_fall_near_home_is_not_a_landing():
+    """check_touchdown: a descent at 0.5 m/s through the last 5 m passes; a vehicle that flips at 10 m
+    and hits at 11 m/s fails (both end within 5 m of home, which PX4's criterion alone accepts)."""
+    from sitl.missions.kit import Verdict, check_touchdown
+    gentle = [Sample(t, 0.0, 0.0, 0.0, max(20.0 - 0.5 * t, 0.0), "MC", True, "IN_AIR", 0.0, 47.0, 8.0,
+                     0.5 if 20.0 - 0.5 * t > 0 else 0.0) for t in range(0, 50)]
+    fall = [Sample(0.1 * k, 0.0, 0.0, 0.0, max(12.0 - 0.55 * k, 0.0), "MC", True, "IN_AIR", 0.0, 47.0, 8.0,
+                   min(1.0 + 1.0 * k, 11.0) if 12.0 - 0.55 * k > 0 else 0.0) for k in range(40)]
+    for samples, ok in ((gentle, True), (fall, False)):
+        v = Verdict("t")
+        check_touchdown(v, samples)
+        assert [c.ok for c in v.criteria] == [ok], v.criteria
+    v = Verdict("t")
+    check_touchdown(v, [Sample(0.0, 0.0, 0.0, 0.0, 30.0, "FW", True, "IN_AIR", 20.0, 47.0, 8.0)])
+    assert [c.ok for c in v.criteria] == [False]        # it never came down

@@ -10,6 +10,8 @@ script's. So:
   pitch acceleration per unit of the front rotors' output, of the wing rotors' (ArduPilot's
   fixed-wing throttle) and of the elevator, rad/s^2. Their ratio is the script's SLOPE: how much
   front-rotor output cancels the wing rotors' nose-down moment as TECS moves the throttle;
+* **pitch stiffness** at 24 m/s: the pitch acceleration by angle of attack with the wing at
+  Q_TILT_MAX, half way and fully forward (the hand-over moves it through all three);
 * **level trims** from 22 to 29 m/s with the front rotors on the script's law ``FRONT0 + SLOPE
   (wing - WING0)``: pitch, the wing rotors' output, the front rotors' and the elevator (its
   physical travel, -1..1), solved as ``dv_N/dt = 0``, ``dq/dt = 0``; and, for comparison, the
@@ -37,6 +39,9 @@ LUA = Path(__file__).resolve().parent / "scripts" / "vtolsitl_tiltwing_front.lua
 WING_FW_CMD, CANARD_FW_CMD = 12.0 / 90.0, 0.0
 TRIM_SPEED_M_S = 26.0
 SPEEDS_M_S = (22.0, 24.0, 26.0, 28.0, 29.0)
+# the wing (and canard) at Q_TILT_MAX 80 (ArduPilot's tilt 0.889 through the vehicle file), half way, fully forward
+TILT_STATES_DEG = ((20.7, 10.0), (16.3, 5.0), (12.0, 0.0))
+ALPHAS_DEG = (-2, 0, 2, 4, 6, 8)
 
 
 @dataclass
@@ -60,10 +65,12 @@ class TiltwingFixedWing:
     def __init__(self, vehicle=None):
         self.v = vehicle or load_vehicle("tiltwing")
 
-    def accel(self, airspeed_m_s: float, pitch_rad: float, wing: float, front: float, elevator: float):
-        """(dv_N/dt m/s^2, dq/dt rad/s^2) in level flight at this pitch, the actuators settled."""
+    def accel(self, airspeed_m_s: float, pitch_rad: float, wing: float, front: float, elevator: float,
+              wing_cmd: float = WING_FW_CMD, canard_cmd: float = CANARD_FW_CMD):
+        """(dv_N/dt m/s^2, dq/dt rad/s^2) in level flight at this pitch (= the angle of attack), the
+        actuators settled; the wing and canard fully forward unless given (tilt commands, 1 = 90 deg)."""
         u = self.v.command_vector({"motor_1": wing, "motor_2": wing, "motor_3": front, "motor_4": front,
-                                   "wing_tilt": WING_FW_CMD, "canard_tilt": CANARD_FW_CMD, "elevator": elevator})
+                                   "wing_tilt": wing_cmd, "canard_tilt": canard_cmd, "elevator": elevator})
         q = (math.cos(0.5 * pitch_rad), 0.0, math.sin(0.5 * pitch_rad), 0.0)
         x = self.v.initial_state((0.0, 0.0, -ALTITUDE_M), q, (airspeed_m_s, 0.0, 0.0), (0.0, 0.0, 0.0),
                                  self.v.steady_actuator_states(u))
@@ -114,7 +121,16 @@ def report() -> str:
     for v in SPEEDS_M_S:
         t = fw.trim(v, law)
         lines.append(f"  {v:4.1f} m/s: pitch {t.pitch_deg:+5.1f} deg, wing rotors {t.wing_output:.3f}, front rotors "
-                     f"{t.front_output:.3f}, elevator {t.elevator:+.2f}, residual {t.residual:.1e}")
+                     f"{t.front_output:.3f}, elevator {t.elevator:+.2f}, "
+                     + ("solved" if t.residual < 1e-9 else f"residual {t.residual:.1e}"))
+    t24 = fw.trim(24.0, law)
+    lines.append("pitch acceleration at 24 m/s, rad/s^2, by body angle of attack, the outputs of the 24 m/s trim "
+                 "(positive: nose up; rising with the angle: pitch-unstable):")
+    for wing_deg, canard_deg in TILT_STATES_DEG:
+        qd = [fw.accel(24.0, math.radians(a), t24.wing_output, t24.front_output, t24.elevator,
+                       wing_cmd=wing_deg / 90.0, canard_cmd=canard_deg / 90.0)[1] for a in ALPHAS_DEG]
+        lines.append(f"  wing {wing_deg:4.1f} deg, canard {canard_deg:4.1f} deg: "
+                     + ", ".join(f"{a:+d} deg {q:+5.1f}" for a, q in zip(ALPHAS_DEG, qd)))
     lines.append("level trims with the front rotors stopped (ArduPilot's own fixed-wing flight):")
     for v in SPEEDS_M_S:
         t = fw.trim(v, lambda w: 0.0)

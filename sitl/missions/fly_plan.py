@@ -10,7 +10,7 @@ Criteria (autopilot time):
 * the mission finished (``is_mission_finished``) within ``--timeout`` (default 600 s), failed at once
   if the vehicle disarms before it did;
 * a plan that ends with a landing: disarmed within 120 s of the mission's end, landed within 5 m of
-  the landing item (moved with the plan);
+  the landing item (moved with the plan), touched down at 3 m/s at most (:func:`sitl.missions.kit.check_touchdown`);
 * a transition each way, and at most 5 m lost in each (:func:`sitl.missions.kit.transition_losses`).
 """
 from __future__ import annotations
@@ -20,8 +20,8 @@ import math
 import sys
 from typing import Callable
 
-from .kit import (DISARMED_GRACE_S, MODE_TRIES, FlightError, Monitor, Vehicle, Verdict, check_transitions,  # noqa: F401
-                  horizontal_distance_m, run, start_mission)
+from .kit import (DISARMED_GRACE_S, MODE_TRIES, FlightError, Monitor, Vehicle, Verdict, check_touchdown,  # noqa: F401
+                  check_transitions, horizontal_distance_m, run, start_mission)
 from .plan import FRAME_GLOBAL_RELATIVE_ALT, load_plan
 
 LAND_RADIUS_M = 5.0
@@ -111,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
             err = horizontal_distance_m(lat, lon, here.latitude_deg, here.longitude_deg)
             verdict.check("landed within 5 m of the landing item", err <= LAND_RADIUS_M, err, LAND_RADIUS_M, "m")
         mon.stop()
+        if land is not None:
+            check_touchdown(verdict, mon.since(t0))
         check_transitions(verdict, mon.since(t0), expect=("TRANSITION_TO_FW", "TRANSITION_TO_MC"))
 
     return run(f"plan {args.plan}", fly, [args.url] if args.url else [])

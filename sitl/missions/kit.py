@@ -67,6 +67,7 @@ class Sample:
     airspeed_m_s: float
     lat_deg: float
     lon_deg: float
+    vd_m_s: float = 0.0     # descent rate (NED down velocity), m/s
 
 
 class Monitor:
@@ -96,12 +97,13 @@ class Monitor:
                 if t <= last_t:
                     continue
                 last_t = t
-                pv = tel.position_velocity_ned().position
+                pvn = tel.position_velocity_ned()
+                pv = pvn.position
                 pos = tel.position()
                 fw = tel.fixedwing_metrics()
                 s = Sample(t, pv.north_m, pv.east_m, pv.down_m, self.v.height_m(pos), tel.vtol_state().name,
                            bool(tel.armed()), tel.landed_state().name, fw.airspeed_m_s, pos.latitude_deg,
-                           pos.longitude_deg)
+                           pos.longitude_deg, pvn.velocity.down_m_s)
             except Exception:       # a telemetry getter failing once (connection hiccup): next sample
                 continue
             with self.lock:
@@ -420,6 +422,27 @@ def altitude_lost_m(samples: list[Sample]) -> float:
     return max(samples[0].rel_alt_m - min(s.rel_alt_m for s in samples), 0.0)
 
 
+TOUCHDOWN_HEIGHT_M = 5.0
+TOUCHDOWN_MAX_M_S = 3.0
+
+
+def check_touchdown(verdict: Verdict, samples: list[Sample]) -> None:
+    """The landing was a landing, not a fall: the descent rate at most 3 m/s over the last 5 m above
+    home before it stopped (the autopilots' landing descents are 0.5-1.5 m/s; a vehicle that falls
+    from 10 m hits at 10+ m/s). PX4's test cases ask "landed within 5 m" only, which a crash near
+    home also meets (seen: an ArduPilot tailsitter that flipped at 10 m and hit at 11 m/s)."""
+    last = [s for s in samples if s.rel_alt_m < TOUCHDOWN_HEIGHT_M]
+    above = [s.t_s for s in samples if s.rel_alt_m >= TOUCHDOWN_HEIGHT_M]
+    if above:
+        last = [s for s in last if s.t_s > above[-1]]
+    if not last:
+        verdict.check("touched down gently", False, detail="no samples below 5 m after the flight")
+        return
+    vd = max(s.vd_m_s for s in last)
+    verdict.check(f"touched down at {TOUCHDOWN_MAX_M_S:g} m/s at most", vd <= TOUCHDOWN_MAX_M_S, vd,
+                  TOUCHDOWN_MAX_M_S, "m/s")
+
+
 TRANSITION_LOSS_M = 5.0
 AFTER_TRANSITION_S = 5.0
 
@@ -593,4 +616,5 @@ def vtol_case(v: Vehicle, verdict: Verdict, takeoff_alt_m: float):
         return_and_land(v, verdict, home)
     finally:
         mon.stop()
+    check_touchdown(verdict, mon.since(t0))
     check_transitions(verdict, mon.since(t0), expect=("TRANSITION_TO_FW", "TRANSITION_TO_MC"))
