@@ -63,9 +63,9 @@ def _outputs(out: Path) -> tuple[dict, list[dict], dict[str, float]]:
 
 
 def _touchdown(rows):
-    """The first row back on the ground (below 0.35 m after having been above 5 m). The tailsitter
-    touches down on its tail; with Q_M_SPIN_MIN 0.25 it then tips over in 2-4 of 10 flights, which
-    is open (docs/ardupilot.md), so its attitude at rest is not asked."""
+    """The first row back on the ground (below 0.35 m after having been above 5 m): the attitude it
+    touched down with (a tailsitter that touched down leaning, drifting, tipped over after it:
+    docs/ardupilot.md, Q_A_RAT_PIT_D)."""
     up = False
     for r in rows:
         up = up or -r["down_m"] > 5.0
@@ -77,7 +77,8 @@ def _touchdown(rows):
 def test_arduplane_flies_the_tailsitter_through_the_shipped_plan(tmp_path):
     """Take-off standing on its tail, the transition, the four legs wing-borne at 12-26 m/s
     (AIRSPEED_MIN..MAX), the back transition and the vertical landing: the plan's criteria (PX4's
-    test bounds, fixed-wing reached) and the truth (down on its tail where it took off)."""
+    test bounds, fixed-wing reached) and the truth (down on its tail where it took off, and staying
+    there)."""
     code, s, rows, texts = _fly(tmp_path, "tailsitter", 400.0)
     assert code == 0, s["message"]
     assert s["source"]["frame_rate_hz"] == 1000 and s["source"]["restarts"] == 0 and s["source"]["bad_packets"] == 0
@@ -88,7 +89,7 @@ def test_arduplane_flies_the_tailsitter_through_the_shipped_plan(tmp_path):
     assert max(abs(r["pitch_deg"]) for r in legs) < 30.0                       # on the wing, nose near the horizon
     end = rows[-1]
     assert math.hypot(end["north_m"], end["east_m"]) < 5.0 and -end["down_m"] < 1.0
-    assert _touchdown(rows)["pitch_deg"] > 70.0                                # down on its tail
+    assert _touchdown(rows)["pitch_deg"] > 80.0 and end["pitch_deg"] > 80.0    # down on its tail, and stays
 
 
 def test_arduplane_flies_the_tiltwing_through_the_shipped_plan(tmp_path):
@@ -130,7 +131,10 @@ def test_arduplane_flies_the_takeoff_transition_rtl_script(tmp_path, vehicle):
     end = rows[-1]
     assert math.hypot(end["north_m"], end["east_m"]) < 5.0 and -end["down_m"] < 1.0
     td = _touchdown(rows)
-    assert (td["pitch_deg"] > 70.0) if vehicle == "tailsitter" else (abs(td["pitch_deg"]) < 10.0)
+    if vehicle == "tailsitter":
+        assert td["pitch_deg"] > 80.0 and end["pitch_deg"] > 80.0                  # on its tail, and stays
+    else:
+        assert abs(td["pitch_deg"]) < 10.0 and abs(end["pitch_deg"]) < 10.0
 
 
 def _nan_command(tmp_path) -> tuple[int, dict, object]:
