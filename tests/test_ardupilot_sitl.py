@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -137,27 +138,20 @@ def test_arduplane_flies_the_takeoff_transition_rtl_script(tmp_path, vehicle):
         assert abs(td["pitch_deg"]) < 10.0 and abs(end["pitch_deg"]) < 10.0
 
 
-def _nan_command(tmp_path) -> tuple[int, dict, object]:
-    """ArduPlane flying nothing for 40 s while a ground station on MAVSDK's port (14540 + N) sends
-    MAV_CMD_SET_MESSAGE_INTERVAL with MAVLink's NaN in the unused param3..7, as MAVSDK does."""
+@contextmanager
+def _ground_station(tmp_path, vehicle: str, pace: tuple[str, ...], duration_s: float):
+    """ArduPlane flying nothing under ``vtol-sitl fly`` while a pymavlink ground station listens on
+    MAVSDK's port (14540 + N): yields (the fly process, the connection, heartbeat seen); the process
+    is killed if still running, and its stderr must hold no traceback."""
     from pymavlink import mavutil
     inst = _free_instance()
-    out = tmp_path / "fly"
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + inst}", source_system=245)
     err = open(tmp_path / "stderr.txt", "w")
-    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "fly", "--vehicle", "tailsitter", "--autopilot",
-                          "ardupilot", "--ardupilot", str(BINARY), "--max-speed", "--instance", str(inst),
-                          "--duration", "40", "--out", str(out), "--quiet"], cwd=ROOT,
-                         stdout=subprocess.DEVNULL, stderr=err)
-    ack = None
+    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "fly", "--vehicle", vehicle, "--autopilot", "ardupilot",
+                          "--ardupilot", str(BINARY), *pace, "--instance", str(inst), "--duration", f"{duration_s:g}",
+                          "--out", str(tmp_path / "fly"), "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
     try:
-        if gcs.wait_heartbeat(timeout=120) is not None:
-            nan = math.nan
-            deadline = time.monotonic() + 20.0
-            while ack is None and time.monotonic() < deadline and p.poll() is None:
-                gcs.mav.command_long_send(gcs.target_system, 1, 511, 0, 245, 50000, nan, nan, nan, nan, nan)
-                ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
-        code = p.wait(timeout=300)
+        yield p, gcs, gcs.wait_heartbeat(timeout=120) is not None
     finally:
         if p.poll() is None:
             p.kill()
@@ -165,8 +159,21 @@ def _nan_command(tmp_path) -> tuple[int, dict, object]:
         gcs.close()
         err.close()
     assert "Traceback" not in (tmp_path / "stderr.txt").read_text()
-    summary = json.loads((out / "summary.json").read_text())
-    return code, summary, ack
+
+
+def _nan_command(tmp_path) -> tuple[int, dict, object]:
+    """ArduPlane flying nothing for 40 s while the ground station sends MAV_CMD_SET_MESSAGE_INTERVAL
+    with MAVLink's NaN in the unused param3..7, as MAVSDK does."""
+    ack = None
+    with _ground_station(tmp_path, "tailsitter", ("--max-speed",), 40.0) as (p, gcs, heard):
+        if heard:
+            nan = math.nan
+            deadline = time.monotonic() + 20.0
+            while ack is None and time.monotonic() < deadline and p.poll() is None:
+                gcs.mav.command_long_send(gcs.target_system, 1, 511, 0, 245, 50000, nan, nan, nan, nan, nan)
+                ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
+        code = p.wait(timeout=300)
+    return code, json.loads((tmp_path / "fly" / "summary.json").read_text()), ack
 
 
 def test_arduplane_survives_nan_in_unused_command_parameters(tmp_path):
@@ -185,21 +192,12 @@ def test_every_parameter_the_files_set_is_arduplanes_and_took(tmp_path, vehicle)
     """ArduPilot loads a defaults file without a word about a name it does not have (a renamed
     parameter is silently no setting at all): each name in the vehicle's files is asked of the
     running ArduPlane (PARAM_REQUEST_READ) and must come back with the file's value."""
-    from pymavlink import mavutil
-
     from sitl.ardupilot.params import load_for
     from vehicle_models import load_vehicle
     _, want = load_for(load_vehicle(vehicle))
-    inst = _free_instance()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + inst}", source_system=245)
-    err = open(tmp_path / "stderr.txt", "w")
-    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "fly", "--vehicle", vehicle, "--autopilot", "ardupilot",
-                          "--ardupilot", str(BINARY), "--speed-factor", "1", "--instance", str(inst),
-                          "--duration", "600", "--out", str(tmp_path / "fly"), "--quiet"], cwd=ROOT,
-                         stdout=subprocess.DEVNULL, stderr=err)
     got: dict[str, float] = {}
-    try:
-        assert gcs.wait_heartbeat(timeout=120) is not None, "no HEARTBEAT from ArduPlane"
+    with _ground_station(tmp_path, vehicle, ("--speed-factor", "1"), 600.0) as (_, gcs, heard):
+        assert heard, "no HEARTBEAT from ArduPlane"
         for name in want:
             for _ in range(3):
                 gcs.mav.param_request_read_send(gcs.target_system, 1, name.encode(), -1)
@@ -210,11 +208,6 @@ def test_every_parameter_the_files_set_is_arduplanes_and_took(tmp_path, vehicle)
                         got[m.param_id] = m.param_value
                 if name in got:
                     break
-    finally:
-        p.kill()
-        p.wait()
-        gcs.close()
-        err.close()
     missing = sorted(set(want) - set(got))
     assert not missing, f"not ArduPlane's (or not answered): {missing}"
     differ = {n: (want[n], got[n]) for n in want if not math.isclose(got[n], want[n], rel_tol=1e-6, abs_tol=1e-6)}

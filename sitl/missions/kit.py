@@ -435,12 +435,12 @@ def check_touchdown(verdict: Verdict, samples: list[Sample]) -> None:
     above = [s.t_s for s in samples if s.rel_alt_m >= TOUCHDOWN_HEIGHT_M]
     if above:
         last = [s for s in last if s.t_s > above[-1]]
+    name = f"touched down at {TOUCHDOWN_MAX_M_S:g} m/s at most"
     if not last:
-        verdict.check("touched down gently", False, detail="no samples below 5 m after the flight")
+        verdict.check(name, False, detail="no samples below 5 m after the flight")
         return
     vd = max(s.vd_m_s for s in last)
-    verdict.check(f"touched down at {TOUCHDOWN_MAX_M_S:g} m/s at most", vd <= TOUCHDOWN_MAX_M_S, vd,
-                  TOUCHDOWN_MAX_M_S, "m/s")
+    verdict.check(name, vd <= TOUCHDOWN_MAX_M_S, vd, TOUCHDOWN_MAX_M_S, "m/s")
 
 
 TRANSITION_LOSS_M = 5.0
