@@ -13,14 +13,19 @@ run's ``summary.json`` (the mission's verdict).  Prints a Markdown table (and wr
 ``../shared/px4/px4_sitl_default``), ``ardupilot`` an ArduPlane SITL binary (``$ARDUPILOT_ARDUPLANE``
 or ``../shared/ardupilot/arduplane``; the ``rtl`` and ``plan`` cases: the other scripts have no ArduPilot branch);
 ``builtin`` needs nothing.
+
+Ctrl-C or SIGTERM stops the flights in progress the fly command's own way (each stops its autopilot
+and writes its log), starts no more, and exits with 130 (0: every flight passed, 1: not).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -34,6 +39,10 @@ CASES = {
     "waypoints": ("--script", ROOT / "missions" / "vtol_waypoints_rtl.py"),
 }
 FIRST_INSTANCE = 1          # instances 1..9: PX4 gives each its own MAVSDK port (14540+N)
+STOP_GRACE_S = 60.0         # s: a flight asked to stop (SIGTERM: it stops its autopilot, writes its log)
+_live: set[subprocess.Popen] = set()
+_live_lock = threading.Lock()
+_stopping = threading.Event()
 
 
 def _fly(vehicle: str, case: str, run: int, instance: int, pace: list[str], autopilot: str, build: Path | None,
@@ -45,12 +54,24 @@ def _fly(vehicle: str, case: str, run: int, instance: int, pace: list[str], auto
            "--out", str(d), "--quiet",
            *([("--ardupilot" if autopilot == "ardupilot" else "--px4-build"), str(build)] if build else []), *pace]
     t0 = time.monotonic()
-    p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=3600)
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    with _live_lock:
+        _live.add(p)
+        if _stopping.is_set():
+            p.terminate()
+    try:
+        stdout, _ = p.communicate(timeout=3600)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        stdout, _ = p.communicate()
+    finally:
+        with _live_lock:
+            _live.discard(p)
     wall = time.monotonic() - t0
     try:
         s = json.loads((d / "summary.json").read_text())
     except (OSError, ValueError):
-        s = {"ok": False, "message": p.stdout[-300:]}
+        s = {"ok": False, "message": stdout[-300:]}
     return {"vehicle": vehicle, "case": case, "run": run, "exit": p.returncode, "wall_s": wall, "summary": s}
 
 
@@ -105,6 +126,28 @@ def table(results: list[dict], pace: str, autopilot: str = "px4") -> str:
     return f"{who} VTOL cases, {pace}, {len(results)} flights\n\n" + "\n".join(rows)
 
 
+def _stop_flights() -> None:
+    """Ask every flight still running to stop (SIGTERM: the fly command's own clean stop), SIGKILL
+    after STOP_GRACE_S."""
+    _stopping.set()
+    with _live_lock:
+        live = list(_live)
+    for p in live:
+        if p.poll() is None:
+            p.terminate()
+    deadline = time.monotonic() + STOP_GRACE_S
+    for p in live:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=10)
@@ -150,8 +193,20 @@ def main(argv: list[str] | None = None) -> int:
         mark = "ok " if r["exit"] == 0 else f"FAIL ({r['exit']})"
         print(f"{r['vehicle']:10s} {r['case']:8s} run {r['run']:2d}: {mark} {r['wall_s']:.0f} s", flush=True)
         return r
-    with ThreadPoolExecutor(args.parallel) as ex:
+    signal.signal(signal.SIGTERM, _interrupt)
+    ex = ThreadPoolExecutor(args.parallel)
+    try:
         results = list(ex.map(work, jobs))
+    except KeyboardInterrupt:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)         # the flights are being stopped: no second interrupt
+        ex.shutdown(wait=False, cancel_futures=True)
+        _stop_flights()
+        ex.shutdown()
+        print(f"missions_campaign: interrupted; the flights in progress were stopped (their logs: {args.out})",
+              file=sys.stderr)
+        return 130
+    ex.shutdown()
     (args.out / "results.json").write_text(json.dumps(
         [{k: r[k] for k in ("vehicle", "case", "run", "exit", "wall_s")} | {"criteria": _criteria(r)} for r in results],
         indent=1))

@@ -170,6 +170,25 @@ def test_front_rotor_law_trims_the_fixed_wing_envelope():
         assert tv.residual < 1e-6 and abs(tv.elevator) < 0.6 and -10.0 < tv.pitch_deg < 10.0, (v, tv)
 
 
+def test_angle_of_attack_limiter_starts_where_the_wing_turns_pitch_unstable():
+    """The script's ALPHA0_DEG and KA against the physics at 24 m/s, the wing fully forward: below
+    ALPHA0_DEG the pitch acceleration hardly changes with the angle of attack (no need to act), above
+    it it rises steeply (the wing stalls before the canard); KA's front-rotor moment takes back half
+    to all of that rise (flown: none let the nose go after the hand-over, more cycled with the
+    rotors' lag), and the limiter never acts at the level trims (their angle of attack is below
+    ALPHA0_DEG)."""
+    from sitl.ardupilot.derive import SPEEDS_M_S, TRIM_SPEED_M_S, TiltwingFixedWing, alpha_slopes, lua_constants
+    c = lua_constants()
+    fw = TiltwingFixedWing()
+    law = lambda w: c["FRONT0"] + c["SLOPE"] * (w - c["WING0"])       # noqa: E731
+    below, above = alpha_slopes(fw, fw.trim(24.0, law), c["ALPHA0_DEG"])
+    assert abs(below) < 0.5 and above > 1.5, (below, above)
+    front = fw.pitch_moments(fw.trim(TRIM_SPEED_M_S, law))["front"]
+    assert 0.5 * above <= c["KA"] * front <= above, (c["KA"] * front, above)
+    for v in SPEEDS_M_S:
+        assert fw.trim(v, law).pitch_deg < c["ALPHA0_DEG"], v                # level: pitch = angle of attack
+
+
 def test_lua_script_drives_only_the_front_motors():
     """The script overrides SERVO1 and SERVO3, which the parameter file gives quad-X motors 1 and 3,
     the vehicle file's front rotors (motor_3, motor_4), and reads the wing rotors' functions."""

@@ -94,24 +94,27 @@ def test_arduplane_flies_the_tailsitter_through_the_shipped_plan(tmp_path):
 
 
 def test_arduplane_flies_the_tiltwing_through_the_shipped_plan(tmp_path):
-    """Take-off, transition, the four legs, back transition and VTOL landing: the plan flown to its
-    end and the vehicle landed at the landing item (the truth as well), ArduPilot's transition
-    completed ("Transition done", the VTOL state FW) with the front rotors the Lua script's, the legs
-    at 16+ m/s and clear of the ground. Not asked: the plan's "altitude lost" criteria. The
-    hand-overs of the plan's climb and turns pitch the nose up and ArduPilot's assist takes over, again
-    and again (docs/ardupilot.md, "the plan: not flown well yet"; 4 of 10 flights lost more than 5 m)."""
+    """Take-off, transition, the four legs, back transition and VTOL landing: the plan's criteria
+    (each transition losing at most 5 m, landed at the landing item) and the truth. One forward
+    transition, completed ("Transition done") with the front rotors the Lua script's, and no angle
+    assist after it: every leg flown with the wing fully forward, nose within 10 deg of the horizon,
+    at 20+ m/s and above 20 m (the plan's 30 m). Before the script's angle-of-attack limiter the
+    plan's climb and turns pitched the nose up after the hand-over and ArduPilot's assist began the
+    transition again, 5-13 times a flight (docs/ardupilot.md)."""
     code, s, rows, texts = _fly(tmp_path, "tiltwing", 400.0)
-    crit = {c["name"]: c for c in s["mission"]["criteria"]}
-    for name in ("mission finished", "landed within 5 m of the landing item", "fixed-wing flight reached"):
-        assert crit[name]["ok"], (name, s["message"])
-    assert "Transition done" in texts or "Transition FW done" in texts
+    assert code == 0, s["message"]
+    assert all(c["ok"] for c in s["mission"]["criteria"]), s["mission"]["criteria"]
+    said = [t for _, t in s["flight"]["statustext"]]
+    assert said.count("Transition done") == 1 and not any(t.startswith("Angle assist") for t in said), said
     assert "vtolsitl_tiltwing_front.lua running" in texts and "front rotors: fixed-wing, from 0.08" in texts
     legs = [r for r in rows if texts["Mission: 4 WP"] <= r["t_s"] <= texts["Mission: 7 VTOLLand"]]
-    assert legs and min(r["airspeed_m_s"] for r in legs) > 16.0
-    assert min(-r["down_m"] for r in legs) > 3.0          # clear of the ground (lowest in 10 flights: 5.6 m)
+    assert legs and max(r["act_wing_tilt"] for r in legs) < math.radians(13.0)   # fully forward: 12 deg
+    assert min(r["airspeed_m_s"] for r in legs) > 20.0 and max(abs(r["pitch_deg"]) for r in legs) < 10.0
+    assert min(-r["down_m"] for r in legs) > 20.0
     assert "Land complete" in texts
     end = rows[-1]
     assert math.hypot(end["north_m"], end["east_m"]) < 5.0 and -end["down_m"] < 1.0
+    assert abs(_touchdown(rows)["pitch_deg"]) < 10.0
 
 
 @pytest.mark.parametrize("vehicle", ["tailsitter", "tiltwing"])

@@ -77,3 +77,47 @@ def test_an_ignored_sigint_stays_ignored(tmp_path):
     out, err = p.communicate(timeout=60)
     assert p.returncode == 0, err
     assert out.split() == ["False", "True"]
+
+
+def _processes_naming(text: str) -> list[int]:
+    """Pids of live processes whose command line contains ``text`` (Linux /proc)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            try:
+                if text in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                    found.append(int(d.name))
+            except OSError:
+                pass
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs Linux /proc to look for left-over processes")
+def test_sigterm_stops_a_campaign_and_its_flights(tmp_path):
+    """bench/missions_campaign.py sent SIGTERM while its first flights fly (the built-in autopilot):
+    exit 130, each flight stopped its own way (its summary written), none started after, no process
+    left behind. Before, the flights it had started flew on alone."""
+    out = tmp_path / "campaign"
+    p = subprocess.Popen([sys.executable, str(REPO / "bench" / "missions_campaign.py"), "--autopilot", "builtin",
+                          "--runs", "3", "--max-speed", "--parallel", "2", "--first-instance", "8",
+                          "--vehicles", "tailsitter", "--cases", "rtl", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        deadline = time.monotonic() + 120
+        logs = [out / f"tailsitter_rtl_0{k}" / "log.csv" for k in (1, 2)]
+        while not all(f.exists() for f in logs) and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.1)
+        assert p.poll() is None and len(_processes_naming(f"--out {out}/")) >= 2, p.communicate()
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    runs = sorted(d.name for d in out.iterdir() if d.is_dir())
+    assert runs == ["tailsitter_rtl_01", "tailsitter_rtl_02"]                  # the third never started
+    for r in runs:
+        assert (out / r / "summary.json").is_file()
+    assert _processes_naming(str(out)) == []

@@ -12,6 +12,9 @@ script's. So:
   front-rotor output cancels the wing rotors' nose-down moment as TECS moves the throttle;
 * **pitch stiffness** at 24 m/s: the pitch acceleration by angle of attack with the wing at
   Q_TILT_MAX, half way and fully forward (the hand-over moves it through all three);
+* **the angle-of-attack limiter**: from the fully-forward row, the slope of the pitch acceleration
+  below and above the script's ALPHA0_DEG (rad/s^2 per deg), against what the script's KA takes back
+  through the front rotors, and the pitch damping KQ gives (rad/s^2 per rad/s);
 * **level trims** from 22 to 29 m/s with the front rotors on the script's law ``FRONT0 + SLOPE
   (wing - WING0)``: pitch, the wing rotors' output, the front rotors' and the elevator (its
   physical travel, -1..1), solved as ``dv_N/dt = 0``, ``dq/dt = 0``; and, for comparison, the
@@ -107,6 +110,15 @@ class TiltwingFixedWing:
         return out
 
 
+def alpha_slopes(fw: TiltwingFixedWing, t: Trim, alpha0_deg: float, span_deg: float = 4.0) -> tuple[float, float]:
+    """The pitch acceleration's slope with the angle of attack, rad/s^2 per deg, the wing fully
+    forward and the outputs of ``t``: over the ``span_deg`` below ``alpha0_deg`` and above it."""
+    def qd(a_deg):
+        return fw.accel(t.airspeed_m_s, math.radians(a_deg), t.wing_output, t.front_output, t.elevator)[1]
+    q0 = qd(alpha0_deg)
+    return (q0 - qd(alpha0_deg - span_deg)) / span_deg, (qd(alpha0_deg + span_deg) - q0) / span_deg
+
+
 def report() -> str:
     c = lua_constants()
     fw = TiltwingFixedWing()
@@ -131,6 +143,11 @@ def report() -> str:
                        wing_cmd=wing_deg / 90.0, canard_cmd=canard_deg / 90.0)[1] for a in ALPHAS_DEG]
         lines.append(f"  wing {wing_deg:4.1f} deg, canard {canard_deg:4.1f} deg: "
                      + ", ".join(f"{a:+d} deg {q:+5.1f}" for a, q in zip(ALPHAS_DEG, qd)))
+    below, above = alpha_slopes(fw, t24, c["ALPHA0_DEG"])
+    lines.append(f"angle-of-attack limiter, wing fully forward at 24 m/s: the pitch acceleration's slope {below:+.2f} "
+                 f"rad/s^2 per deg over the 4 deg below ALPHA0_DEG {c['ALPHA0_DEG']:g} and {above:+.2f} above it; "
+                 f"KA {c['KA']:g} takes back {c['KA'] * m['front']:.2f}; KQ {c['KQ']:g} damps "
+                 f"{c['KQ'] * m['front']:.1f} rad/s^2 per rad/s")
     lines.append("level trims with the front rotors stopped (ArduPilot's own fixed-wing flight):")
     for v in SPEEDS_M_S:
         t = fw.trim(v, lambda w: 0.0)
