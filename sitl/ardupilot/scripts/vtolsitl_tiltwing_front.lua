@@ -28,16 +28,18 @@ one transition per flight and no assist; KA 0 (with KQ 0.12): 7-13 assists; KA 0
 KQ 0.05 (KA 0.03): pitch cycles of +-50 deg with the rotors' 0.1 s lag, and three flights of four
 met the ground.
 
-The script takes them once the flight has been fixed-wing and not assisted for ENTRY_MS: it runs
-in its own thread, and in about one flight of ten it saw "not assisted" in the middle of ArduPilot's
-transition (a flag the main loop clears and sets again), took them for half a second and the
-transition took 19.6 s instead of 14 (measured). The output moves at most SLEW_PER_S from what they
-had at the hand-over. In every VTOL mode and in
-assisted flight ArduPilot's own VTOL controller drives them. It starts them from idle, and so the
-script hands them back: it holds them (and follows the wing rotors' output, ArduPilot's VTOL
-throttle, up at HANDBACK_PER_S) until that is within HANDBACK_CLOSE of them, or for HANDBACK_MAX_MS.
-Cut at once from 0.5, the nose dropped 24 deg; slewed down towards ArduPilot's idle, 28 deg at the
-back transition, 0.3-5.6 m lost there; held, none lost (measured). Its override then lapses after
+The script takes them once the flight has been fixed-wing and not assisted for ENTRY_MS. It runs
+in its own thread, and in 14 of 131 flights before this it saw "not assisted" for one tick in the
+middle of ArduPilot's transition; once it then held them for half a second and the transition took
+19.6 s instead of 14 (measured). The output moves at most SLEW_PER_S from what they had at the
+hand-over.
+
+In every VTOL mode and in assisted flight ArduPilot's own VTOL controller drives them. It starts
+them from idle, and so the script hands them back: it holds them (and follows the wing rotors'
+output, ArduPilot's VTOL throttle, up at HANDBACK_PER_S) until that is within HANDBACK_CLOSE of
+them, or for HANDBACK_MAX_MS. Cut at once from 0.5, the nose dropped 24 deg; slewed down towards
+ArduPilot's idle, 28 deg at the back transition, with 0.3-5.6 m lost there; held, 0.00 m in RTL's
+back transition and 2.1-2.7 m in the plan's (20 flights). Its override then lapses after
 TIMEOUT_MS.
 --]]
 local FRONT_SERVOS = {1, 3}   -- SERVO1, SERVO3: quad-X motors 1 and 3 (SERVOn_FUNCTION 33, 35)
