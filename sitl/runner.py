@@ -11,7 +11,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import TYPE_CHECKING, Callable, TextIO
 
 import numpy as np
 
@@ -23,6 +23,9 @@ from . import status
 from .clock import SimClock
 from .controllers import ActuatorSource, OpenLoop, SourceError, SourceFinished
 from .scenario import Scenario, check_against_vehicle
+
+if TYPE_CHECKING:
+    from .disturbances.turbulence import WindField
 
 BASE_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
                 "qw", "qx", "qy", "qz", "roll_deg", "pitch_deg", "yaw_deg",
@@ -293,7 +296,7 @@ def ardupilot_source(vehicle: Vehicle, sc: Scenario):
                       max_timeouts=cfg.max_timeouts, board_q_BA=amap.board_q_BA)
 
 
-def disturbances(sc: Scenario, wingspan_m: float | None = None) -> "WindField | None":
+def disturbances(sc: Scenario, wingspan_m: float | None = None) -> WindField | None:
     """The scenario's turbulence, gusts and shear as a :class:`sitl.disturbances.turbulence.WindField`
     (None: a steady wind), seeded from the run's seed (its own stream: the sensors' noise is not
     shifted by it).  The controllers know the mean wind only (``Vehicle.mean_wind_N``: a
