@@ -93,15 +93,20 @@ def test_arduplane_flies_the_tailsitter_through_the_shipped_plan(tmp_path):
     assert _touchdown(rows)["pitch_deg"] > 80.0 and end["pitch_deg"] > 80.0    # down on its tail, and stays
 
 
-def test_arduplane_flies_the_tiltwing_through_the_shipped_plan(tmp_path):
-    """Take-off, transition, the four legs, back transition and VTOL landing: the plan's criteria
-    (each transition losing at most 5 m, landed at the landing item) and the truth. One forward
+@pytest.mark.parametrize("wind_ned_m_s", [None, (-5.0, 0.0, 0.0)], ids=["calm", "5 m/s from the north"])
+def test_arduplane_flies_the_tiltwing_through_the_shipped_plan(tmp_path, wind_ned_m_s):
+    """Take-off, transition, the four legs, back transition and VTOL landing, in calm air and in a
+    5 m/s wind against the transition (the plan's first leg goes north): the plan's criteria (each
+    transition losing at most 5 m, landed at the landing item) and the truth. One forward
     transition, completed ("Transition done") with the front rotors the Lua script's, and no angle
     assist after it: every leg flown with the wing fully forward, nose within 10 deg of the horizon,
     at 20+ m/s and above 20 m (the plan's 30 m). Before the script's angle-of-attack limiter the
     plan's climb and turns pitched the nose up after the hand-over and ArduPilot's assist began the
-    transition again, 5-13 times a flight (docs/ardupilot.md)."""
-    code, s, rows, texts = _fly(tmp_path, "tiltwing", 400.0)
+    transition again, 5-13 times a flight; with it but the script's output slewed at 3.3/s, the
+    headwind's hand-over (at -8 deg of angle of attack) cycled +-60 deg down to 0.2 m above the
+    ground (docs/ardupilot.md)."""
+    extra = ("--set", "environment.wind_ned_m_s=[%g, %g, %g]" % wind_ned_m_s) if wind_ned_m_s else ()
+    code, s, rows, texts = _fly(tmp_path, "tiltwing", 400.0, extra=extra)
     assert code == 0, s["message"]
     assert all(c["ok"] for c in s["mission"]["criteria"]), s["mission"]["criteria"]
     said = [t for _, t in s["flight"]["statustext"]]

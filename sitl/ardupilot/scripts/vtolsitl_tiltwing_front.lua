@@ -31,15 +31,17 @@ met the ground.
 The script takes them once the flight has been fixed-wing and not assisted for ENTRY_MS. It runs
 in its own thread, and in 14 of 131 flights before this it saw "not assisted" for one tick in the
 middle of ArduPilot's transition; once it then held them for half a second and the transition took
-19.6 s instead of 14 (measured). The output moves at most SLEW_PER_S from what they had at the
-hand-over.
+19.6 s instead of 14 (measured). The output moves at most SLEW_PER_S. At 3.3/s the rate limit
+itself made the loop cycle when the hand-over began far from trim: in a 5 m/s head wind the
+transition ends at -8 deg of angle of attack and the nose swung +-60 deg down to 0.2 m above the
+ground; at 10/s the plan flew in 5 m/s from four sides and 8 m/s from the north (measured).
 
 In every VTOL mode and in assisted flight ArduPilot's own VTOL controller drives them. It starts
 them from idle, and so the script hands them back: it holds them (and follows the wing rotors'
 output, ArduPilot's VTOL throttle, up at HANDBACK_PER_S) until that is within HANDBACK_CLOSE of
 them, or for HANDBACK_MAX_MS. Cut at once from 0.5, the nose dropped 24 deg; slewed down towards
-ArduPilot's idle, 28 deg at the back transition, with 0.3-5.6 m lost there; held, 0.00 m in RTL's
-back transition and 2.1-2.7 m in the plan's (20 flights). Its override then lapses after
+ArduPilot's idle, 28 deg at the back transition, with 0.3-5.6 m lost there; held, 0.00-1.05 m in
+RTL's back transition and 1.8-2.6 m in the plan's (20 flights). Its override then lapses after
 TIMEOUT_MS.
 --]]
 local FRONT_SERVOS = {1, 3}   -- SERVO1, SERVO3: quad-X motors 1 and 3 (SERVOn_FUNCTION 33, 35)
@@ -57,7 +59,7 @@ local MIN_SPEED = 5           -- m/s: below it the angle of attack is not used
 local HANDBACK_PER_S = 1.0    -- output per second: up towards ArduPilot's VTOL output when it takes them back
 local HANDBACK_CLOSE = 0.05   -- output: hand back once this close to it
 local HANDBACK_MAX_MS = 1000  -- ms: hand back at the latest after this
-local SLEW_PER_S = 3.3        -- output per second: 0.08 to 0.5 in 0.13 s
+local SLEW_PER_S = 10         -- output per second: 0.08 to 0.5 in 0.04 s (the rotors' own lag is 0.1 s)
 local PERIOD_MS = 10
 local ENTRY_MS = 30           -- ms: take them only once the flight has been fixed-wing this long
 local TIMEOUT_MS = 50
