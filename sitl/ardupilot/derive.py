@@ -36,8 +36,10 @@ import numpy as np
 from vehicle_models import load_vehicle
 from vehicle_models import state as S
 
+from .params import SCRIPTS_DIR
+
 ALTITUDE_M = 50.0
-LUA = Path(__file__).resolve().parent / "scripts" / "vtolsitl_tiltwing_front.lua"
+LUA = SCRIPTS_DIR / "vtolsitl_tiltwing_front.lua"
 # the wing and canard fully forward (ArduPilot's tilt 1 through the vehicle file's [ardupilot] rows)
 WING_FW_CMD, CANARD_FW_CMD = 12.0 / 90.0, 0.0
 TRIM_SPEED_M_S = 26.0

@@ -153,11 +153,10 @@ class ArduPilotProcess(AutopilotChild):
         return sorted(self.workdir.glob("dumpstack.sh_*.out"))
 
     def exit_detail(self) -> str:
-        return f": {self.console.crash}" if self.console.crash else ""
-
-    def describe_exit(self) -> str:
+        """Its crash line and the backtrace file, if it crashed (: ERROR: ...; its stack: PATH)."""
         stacks = self.stacks()
-        return super().describe_exit() + (f"; its stack: {stacks[-1]}" if stacks else "")
+        return ((f": {self.console.crash}" if self.console.crash else "")
+                + (f"; its stack: {stacks[-1]}" if stacks else ""))
 
     def prepare(self) -> None:
         """The working directory as ArduPilot will find it: this flight's parameter overrides, the

@@ -109,13 +109,13 @@ local function update()
   local armed = arming:is_armed()
   local fixed_wing = armed and not quadplane:in_vtol_mode() and not quadplane:in_assisted_flight()
   fixed_wing_ms = fixed_wing and fixed_wing_ms + PERIOD_MS or 0
+  local wing = 0.5 * (output(K_WING[1]) + output(K_WING[2]))   -- the wing rotors: ArduPilot's throttle
   if fixed_wing and (level ~= nil or fixed_wing_ms >= ENTRY_MS) then
     if level == nil then
       level = output(K_MOTOR1)
       gcs:send_text(6, string.format("front rotors: fixed-wing, from %.2f", level))
     end
     handback_ms = nil
-    local wing = 0.5 * (output(K_WING[1]) + output(K_WING[2]))
     local e = math.max(-1, math.min(1, SRV_Channels:get_output_scaled(K_ELEVATOR) / 4500))
     local q = ahrs:get_gyro():y()
     slew(math.max(0, math.min(1, FRONT0 + SLOPE * (wing - WING0) + MIX * e - KQ * q
@@ -123,9 +123,7 @@ local function update()
     hold(level)
   elseif level ~= nil then
     -- ArduPilot's VTOL controller starts from idle: hold until its own (the wing rotors') comes up
-    local wing = 0.5 * (output(K_WING[1]) + output(K_WING[2]))
-    handback_ms = handback_ms or 0
-    handback_ms = handback_ms + PERIOD_MS
+    handback_ms = (handback_ms or 0) + PERIOD_MS
     slew(math.max(level, wing), HANDBACK_PER_S)
     if not armed or math.abs(level - wing) < HANDBACK_CLOSE or handback_ms >= HANDBACK_MAX_MS then
       level = nil
