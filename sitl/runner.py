@@ -31,7 +31,7 @@ BASE_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_
                 "qw", "qx", "qy", "qz", "roll_deg", "pitch_deg", "yaw_deg",
                 "p_rad_s", "q_rad_s", "r_rad_s", "airspeed_m_s", "alpha_deg", "beta_deg",
                 "cg_north_m", "cg_east_m", "cg_down_m", "charge_used_mAh", "energy_J", "power_W",
-                "battery_V", "battery_A"]
+                "battery_V", "battery_A", "stall_margin_wing_deg", "stall_margin_fore_deg"]
 _I_CHARGE_COL, _I_BATT_V_COL = BASE_COLUMNS.index("charge_used_mAh"), BASE_COLUMNS.index("battery_V")
 
 
@@ -156,7 +156,8 @@ def log_row(vehicle: Vehicle, t_s: float, x: np.ndarray, u: np.ndarray) -> list[
     return ([t_s, *xs[0:10], math.degrees(roll), math.degrees(pitch), math.degrees(yaw), *xs[10:13],
              out[S.OUT_AIRSPEED], math.degrees(out[S.OUT_ALPHA]), math.degrees(out[S.OUT_BETA]),
              *out[S.OUT_CG_N:S.OUT_CG_N + 3], xs[S.I_CHARGE], xs[S.I_ENERGY], out[S.OUT_POWER],
-             out[S.OUT_BATT_V], out[S.OUT_BATT_A]]
+             out[S.OUT_BATT_V], out[S.OUT_BATT_A],
+             math.degrees(out[S.OUT_STALL_MARGIN]), math.degrees(out[S.OUT_STALL_MARGIN + 1])]
             + xs[S.I_ACT0:] + u.tolist())
 
 

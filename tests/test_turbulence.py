@@ -223,3 +223,45 @@ def test_the_air_turning_is_the_body_turning_the_other_way(name):
     c = np.array(wrench(x, u, v.params, np.zeros_like(x))[:6])
     assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
     assert np.abs(a[3:] - c[3:]).max() > 1e-3          # N m: the gust's moment is there
+
+
+def test_a_field_started_on_the_ground_has_the_turbulence_of_the_height_it_flies_at():
+    """MIL-F-8785C's low-altitude sigma and L are functions of the height: a field started at the
+    ground (10 ft scales: L_w = 3 m) and then flown at 30 m must have the 30 m field's statistics
+    (variance sigma(h)^2 and, for u, the autocorrelation exp(-1) at the lag L_u(h) / V), not the
+    ground's.  Before the fix the filters kept the start height's sigma and L for the whole flight."""
+    h, v = 30.0, 20.0
+    (su, _, sw), (lu, _, lw) = low_altitude_model(h, W20)
+    wf = WindField(intensity="moderate", rng=np.random.default_rng(4), wingspan_m=B)
+    wf.update(0.0, 0.0, v)                                   # starts on the ground
+    rows = np.array([wf.update(k * GRID, h, v) for k in range(1, 200_000)])
+    assert rows[:, 2].std() == pytest.approx(sw, rel=0.08)
+    assert rows[:, 0].std() == pytest.approx(su, rel=0.15)
+    u = rows[:, 0] - rows[:, 0].mean()
+    lag = round(lu / v / GRID)
+    assert np.dot(u[:-lag], u[lag:]) / np.dot(u, u) == pytest.approx(math.exp(-1.0), abs=0.08)
+    w = rows[:, 2] - rows[:, 2].mean()
+    lag_w = round(lw / v / GRID)                             # Dryden w: (1 - x / 2) e^-x at x = 1
+    assert np.dot(w[:-lag_w], w[lag_w:]) / np.dot(w, w) == pytest.approx(0.5 * math.exp(-1.0), abs=0.08)
+    assert wf.last_gust_B is not None and wf.sigma_p(h) < wf.sigma_p(0.0)
+
+
+def test_the_turbulence_is_continuous_when_its_height_and_airspeed_change():
+    """The filters change with the height (L, sigma) and the airspeed (tau = L / V) on 2 % grids; the
+    turbulence itself must not step when they do (the angular gusts differentiate it: a step of
+    delta m/s on one 10 ms grid step is a pitch gust of delta / (V tau_q)).  In a take-off and
+    acceleration (0 -> 60 m, 5 -> 30 m/s in 30 s) each 10 ms increment of w, divided by what the
+    Dryden spectrum gives over dt at the height and speed of the moment (its omega^-2 tail:
+    sigma sqrt(3 dt / tau)), is a unit normal: std 1, nothing beyond 5.5."""
+    wf = WindField(intensity="moderate", rng=np.random.default_rng(2), wingspan_m=B)
+    t = np.arange(3000) * GRID
+    h, v = 2.0 * t, 5.0 + t * 25.0 / 30.0
+    rows = np.array([wf.update(tk, hk, vk) for tk, hk, vk in zip(t, h, v)])
+    sw = np.array([low_altitude_model(x, W20)[0][2] for x in h])
+    lw = np.array([low_altitude_model(x, W20)[1][2] for x in h])
+    z = np.diff(rows[:, 2]) / (sw[1:] * np.sqrt(3.0 * GRID * v[1:] / lw[1:]))
+    assert z.std() == pytest.approx(1.0, rel=0.1)
+    assert np.abs(z).max() < 5.5
+
+
+W20 = 30.0 * KT

@@ -149,6 +149,24 @@ def segment_wrench(seg: np.ndarray, k: int, vx: float, vy: float, vz: float, wx:
     return fx, fy, fz, mx, my, mz
 
 
+@jit_inline
+def segment_stall_margin(seg: np.ndarray, k: int, vx: float, vy: float, vz: float, wx: float, wy: float,
+                         wz: float, slip_m_s: float, ex: float, ey: float, ez: float) -> float:
+    """``a_stall - a_w`` of segment ``seg[k]``, rad: its stall angle less its angle of attack to the
+    nearest chord direction (the angle :func:`section_coefficients` blends on; negative: separated).
+    The same kinematics as :func:`segment_wrench`; zero relative flow counts as attached."""
+    rx, ry, rz = seg[k, SEG_R], seg[k, SEG_R + 1], seg[k, SEG_R + 2]
+    ux = vx + wy * rz - wz * ry + slip_m_s * ex
+    uy = vy + wz * rx - wx * rz + slip_m_s * ey
+    uz = vz + wx * ry - wy * rx + slip_m_s * ez
+    vc = ux * seg[k, SEG_EC] + uy * seg[k, SEG_EC + 1] + uz * seg[k, SEG_EC + 2]
+    vn = ux * seg[k, SEG_EN] + uy * seg[k, SEG_EN + 1] + uz * seg[k, SEG_EN + 2]
+    a_stall = math.asin(seg[k, SEG_SSTALL])
+    if vc * vc + vn * vn < 1e-12:
+        return a_stall
+    return a_stall - math.atan2(abs(vn), abs(vc))
+
+
 def flap_theory(chord_ratio: float, cl_alpha_per_rad: float) -> tuple[float, float]:
     """Thin-airfoil plain flap (Abbott & von Doenhoff, sec. 8.6; Glauert 1927).
 

@@ -49,7 +49,12 @@ OUT_CG_N = 7       # 7..9 composite CG, NED, m
 OUT_RHO = 10       # air density used, kg/m^3
 OUT_BATT_V = 11    # battery terminal voltage under the load, V
 OUT_BATT_A = 12    # battery current, A
-OUT_N = 13
+OUT_STALL_MARGIN = 13  # 13..14 stall margin of the main wing, then of the fore surface (a canard; the
+                       # wing again where there is none), rad: the least, over the surface's strips, of
+                       # a_stall - |a|, a the strip's angle of attack to its nearest chord direction (flap
+                       # included where the model has one) and a_stall the a at which it stalls: how
+                       # much more angle of attack (a gust, a pull-up) the surface takes; negative: stalled
+OUT_N = 15
 
 
 @dataclass(frozen=True)

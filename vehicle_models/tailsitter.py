@@ -173,14 +173,14 @@ def _wrench(x, u, params, dx):
     mx += c[3]
     my += c[4]
     mz += c[5]
-    return fx, fy, fz, mx, my, mz, h_x, rho, p_elec, v_batt, i_batt, vx, vy, vz
+    return fx, fy, fz, mx, my, mz, h_x, rho, p_elec, v_batt, i_batt, vx, vy, vz, slip0, slip1
 
 
 @jit_inline
 def derivatives_into(t, x, u, params, dx):
     """``dx = f(t, x, u)`` for the tailsitter (time-invariant; ``t`` kept for the interface)."""
     p = params[0]
-    fx, fy, fz, mx, my, mz, h_x, _, _, _, _, _, _, _ = _wrench(x, u, params, dx)
+    fx, fy, fz, mx, my, mz, h_x, _, _, _, _, _, _, _, _, _ = _wrench(x, u, params, dx)
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     m = p[P_MASS]
     dx[0], dx[1], dx[2] = x[3], x[4], x[5]
@@ -224,7 +224,7 @@ def outputs(t, x, u, params):
     p = params[0]
     out = np.zeros(S.OUT_N)
     scratch = np.empty(NX)
-    fx, fy, fz, _, _, _, _, rho, p_elec, v_batt, i_batt, vx, vy, vz = _wrench(x, u, params, scratch)
+    fx, fy, fz, _, _, _, _, rho, p_elec, v_batt, i_batt, vx, vy, vz, slip0, slip1 = _wrench(x, u, params, scratch)
     m = p[P_MASS]
     out[S.OUT_SF_B], out[S.OUT_SF_B + 1], out[S.OUT_SF_B + 2] = fx / m, fy / m, fz / m
     vt = math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -235,6 +235,15 @@ def outputs(t, x, u, params):
     out[S.OUT_CG_N], out[S.OUT_CG_N + 1], out[S.OUT_CG_N + 2] = x[0], x[1], x[2]
     out[S.OUT_RHO] = rho
     out[S.OUT_BATT_V], out[S.OUT_BATT_A] = v_batt, i_batt
+    # one lifting surface, the wing: it is also the "fore" surface of the slot pair
+    seg = params[1]
+    w0, w1, w2 = x[S.I_W0] - p[S.ENV_GUST_W], x[S.I_W0 + 1] - p[S.ENV_GUST_W + 1], x[S.I_W0 + 2] - p[S.ENV_GUST_W + 2]
+    margin = math.pi
+    for k in range(seg.shape[0]):
+        pr = seg[k, aero.SEG_PROP]
+        sl = 0.0 if pr < 0 else (slip0 if pr == 0 else slip1)
+        margin = min(margin, aero.segment_stall_margin(seg, k, vx, vy, vz, w0, w1, w2, sl, 1.0, 0.0, 0.0))
+    out[S.OUT_STALL_MARGIN] = out[S.OUT_STALL_MARGIN + 1] = margin
     return out
 
 

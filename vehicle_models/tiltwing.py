@@ -138,7 +138,8 @@ C_CMD = 12     # flap quarter-chord moment slope, 1/rad
 C_SLIP = 13    # 0 rotor 1, 1 rotor 2, -1 none
 C_CD0 = 14     # section drag at zero lift
 C_DW = 15      # canard: area share; wing: downwash speed per (CL_c V) from the canard's horseshoe vortex
-C_N = 16
+C_ASTALL = 16  # stall in the angle a_e (flap included, induced angle not): a_e - a_i(a_e) = the section's stall
+C_N = 17
 
 # actuator order (the paper's control vector, eq. 42, reordered as the issue names them)
 A_WING, A_CANARD, A_FLAP, A_ELEV, A_RUD, A_AIL_L, A_AIL_R, A_M1 = 0, 1, 2, 3, 4, 5, 6, 7
@@ -222,7 +223,8 @@ def _group_rhs(m, rx, ry, rz, vx, vz, ax, az, i00, i11, i22, i01, i02, i12, dd, 
 
 @jit_inline
 def _panel_force(pan, k, naca, rho, ux, uy, uz, ecx, ecy, ecz, enx, eny, enz, delta):
-    """Force (body) and the centre-of-pressure shift along e_c, flap moment about e_n x e_c, CL, unit lift.
+    """Force (body), the centre-of-pressure shift along e_c, flap moment about e_n x e_c, CL V, unit lift, and
+    and the angle ``a_e = a + tau delta`` (rad; the section's data are read at ``a_e - a_i``).
 
     Section model: geometric angle ``a = atan2(u.e_n, u.e_c)``; with the flap ``a_e = a + tau delta``;
     induced angle ``a_i = (1 - kappa) sin a_e cos a_e``; section data at ``a_e - a_i``;
@@ -232,7 +234,7 @@ def _panel_force(pan, k, naca, rho, ux, uy, uz, ecx, ecy, ecz, enx, eny, enz, de
     vn = ux * enx + uy * eny + uz * enz
     v2 = vc * vc + vn * vn
     if v2 < 1e-12:
-        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     vm = math.sqrt(v2)
     sa, ca = vn / vm, vc / vm
     ae = math.atan2(sa, ca) + pan[k, C_TAU] * delta
@@ -253,14 +255,15 @@ def _panel_force(pan, k, naca, rho, ux, uy, uz, ecx, ecy, ecz, enx, eny, enz, de
     m_f = qs * pan[k, C_CHORD] * pan[k, C_CMD] * delta * c2
     # unit lift direction (sin a, -cos a) in (e_c, e_n)
     lx, ly, lz = sa * ecx - ca * enx, sa * ecy - ca * eny, sa * ecz - ca * enz
-    return fx, fy, fz, shift, m_f, cl * vm, lx, ly, lz, 1.0
+    return fx, fy, fz, shift, m_f, cl * vm, lx, ly, lz, 1.0, ae
 
 
 @jit
 def _wrench(x, u, params, dx):
     """External forces/moments about O (body, no gravity) and the actuator/charge derivatives.
 
-    Returns F(3), T_O(3), rho, P_elec, V_batt, I_batt, v_rel_B(3).
+    Returns F(3), T_O(3), rho, P_elec, V_batt, I_batt, v_rel_B(3), and the stall margins of the wing and of
+    the canard (``state.OUT_STALL_MARGIN``, rad).
     """
     p, pan, naca, apc, pts = params
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
@@ -321,6 +324,7 @@ def _wrench(x, u, params, dx):
 
     # --- aerodynamic panels (canard first: its downwash acts on the wing) ---
     dwx = dwy = dwz = 0.0
+    margin_w = margin_c = math.pi
     if rho > 0.0:
         for k in range(pan.shape[0]):
             g = int(pan[k, C_GROUP])
@@ -358,10 +362,17 @@ def _wrench(x, u, params, dx):
             delta = 0.0
             if ci >= 0:
                 delta = pan[k, C_CSIGN] * x[a0 + ci]
-            pfx, pfy, pfz, shift, m_f, clv, lx, ly, lz, ok = _panel_force(
+            pfx, pfy, pfz, shift, m_f, clv, lx, ly, lz, ok, a_e = _panel_force(
                 pan, k, naca, rho, ux, uy, uz, ecx, ecy, ecz, enx, eny, enz, delta)
             if ok == 0.0:
                 continue
+            if g > 0:
+                a_w = abs(a_e)
+                margin = pan[k, C_ASTALL] - min(a_w, math.pi - a_w)
+                if g == 1:
+                    margin_w = min(margin_w, margin)
+                else:
+                    margin_c = min(margin_c, margin)
             fx += pfx
             fy += pfy
             fz += pfz
@@ -404,7 +415,7 @@ def _wrench(x, u, params, dx):
     for j in range(4):
         m = a0 + A_M1 + j
         dx[m] = (p[P_KM] * min(integrator.clip(u[A_M1 + j], 0.0, 1.0), om_cap) - x[m]) / p[P_TM]
-    return fx, fy, fz, mx, my, mz, rho, p_elec, v_batt, i_batt, vx, vy, vz
+    return fx, fy, fz, mx, my, mz, rho, p_elec, v_batt, i_batt, vx, vy, vz, margin_w, margin_c
 
 
 @jit_inline
@@ -450,7 +461,7 @@ def derivatives_into(t, x, u, params, dx):
     """``dx = f(t, x, u)`` of the multi-body tilt-wing (time-invariant)."""
     p = params[0]
     dddw, dddc = _actuators(x, u, p, dx)
-    fx, fy, fz, mx, my, mz, _, _, _, _, _, _, _ = _wrench(x, u, params, dx)
+    fx, fy, fz, mx, my, mz, _, _, _, _, _, _, _, _, _ = _wrench(x, u, params, dx)
     a0 = S.I_ACT0
     w0, w1, w2 = x[10], x[11], x[12]
     ddw, ddc = dx[a0], dx[a0 + 1]
@@ -584,7 +595,7 @@ def outputs(t, x, u, params):
     out = np.zeros(S.OUT_N)
     scratch = np.empty(NX)
     _actuators(x, u, p, scratch)
-    _, _, _, _, _, _, rho, p_elec, v_batt, i_batt, vx, vy, vz = _wrench(x, u, params, scratch)
+    _, _, _, _, _, _, rho, p_elec, v_batt, i_batt, vx, vy, vz, m_w, m_c = _wrench(x, u, params, scratch)
     # specific force where the IMU sits, the main-body CG (not the composite CG, which moves
     # with the wing): inertial acceleration of O minus gravity, in body axes
     derivatives_into(t, x, u, params, scratch)
@@ -600,6 +611,7 @@ def outputs(t, x, u, params):
     nx_, ny_, nz_ = rot_b2n(x[6], x[7], x[8], x[9], cx, cy, cz)
     out[S.OUT_CG_N], out[S.OUT_CG_N + 1], out[S.OUT_CG_N + 2] = x[0] + nx_, x[1] + ny_, x[2] + nz_
     out[S.OUT_RHO] = rho
+    out[S.OUT_STALL_MARGIN], out[S.OUT_STALL_MARGIN + 1] = m_w, m_c
     return out
 
 
@@ -629,6 +641,30 @@ def load_naca_table(path: Path = NACA_FILE) -> np.ndarray:
     data = np.array([[float(a), float(b), float(c)] for a, b, c in rows])
     grid = np.arange(-180.0, 181.0, 1.0)
     return np.vstack([np.interp(grid, data[:, 0], data[:, 1]), np.interp(grid, data[:, 0], data[:, 2])])
+
+
+def stall_angle_rad(naca: np.ndarray) -> float:
+    """The section's stall: the first positive angle on the 1-deg grid after which cl falls (the
+    attached-flow maximum; Sheldahl 0.36e6: 10 deg, cl 0.98), rad."""
+    cl = naca[0, 180:]
+    i = 0
+    while i + 1 < len(cl) and cl[i + 1] >= cl[i]:
+        i += 1
+    return math.radians(float(i))
+
+
+def stall_angle_of_attack_rad(a_stall_section_rad: float, kappa1: float) -> float:
+    """The strip's angle ``a_e`` at which its section stalls: ``a_e - a_i(a_e) = a_stall`` with the
+    lifting-line induced angle ``a_i = (1 - kappa)/2 sin(2 a_e)`` of :func:`_panel_force` (bisection;
+    ``a_e - a_i`` rises monotonically below 45 deg for ``1 - kappa < 1``), rad."""
+    lo, hi = a_stall_section_rad, 0.25 * math.pi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if mid - 0.5 * kappa1 * math.sin(2.0 * mid) < a_stall_section_rad:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 def _helmbold(ar: float) -> float:
@@ -802,6 +838,7 @@ class Tiltwing(Vehicle):
         fc = r.float("aero.flap_chord_ratio_nd", 0.01, 0.9)
         k_eps = r.float("aero.downwash_factor_nd", 0.0, 2.0)
         cd0 = float(np.interp(0.0, np.arange(-180.0, 181.0), naca[1]))
+        a_stall = stall_angle_rad(naca)
         ctrl = {"none": -1, "flap": A_FLAP, "elevator": A_ELEV, "rudder": A_RUD,
                 "aileron_left": A_AIL_L, "aileron_right": A_AIL_R}
         rows = []
@@ -826,6 +863,7 @@ class Tiltwing(Vehicle):
             ar = ars[g]
             a3 = _helmbold(ar)
             tau, cmd = flap_theory(fc, a3) if surf != "none" else (0.0, 0.0)
+            stall_a_e = stall_angle_of_attack_rad(a_stall, 1.0 - a3 / a_2d)
             row = [0.0] * C_N
             row[C_R:C_R + 3] = list(pos)
             row[C_GROUP] = {"fin": 0, "wing": 1, "canard": 2}[g]
@@ -841,6 +879,7 @@ class Tiltwing(Vehicle):
             row[C_CMD] = cmd
             row[C_SLIP] = {"none": -1, "rotor_1": 0, "rotor_2": 1}[slip]
             row[C_CD0] = cd0
+            row[C_ASTALL] = stall_a_e
             rows.append(row)
         pan = np.array(rows)
         can = pan[:, C_GROUP] == 2

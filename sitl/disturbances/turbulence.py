@@ -18,6 +18,10 @@ on the seed and the airspeed history only, not on the physics rate.
 Low-altitude model (``h`` in feet above ground, at least 10 ft; MIL-F-8785C): ``L_w = h``,
 ``L_u = L_v = h / (0.177 + 0.000823 h)^1.2``; ``sigma_w = 0.1 W20``, ``sigma_u = sigma_v = sigma_w /
 (0.177 + 0.000823 h)^0.4`` with ``W20`` the wind at 20 ft: light 15 kt, moderate 30 kt, severe 45 kt.
+The scales and intensities follow the vehicle's height: each grid step uses ``sigma(h)`` and ``L(h)``
+of the height it is given (the filters are time-varying: their states carry over, their dynamics
+``tau = L / V`` and gains change), so a flight that takes off meets the turbulence of the height it
+climbs to, not the 10 ft scales of the ground it started from.
 Above 1000 ft the 1000 ft values are kept (the medium/high-altitude model is not needed below
 300 m, where these vehicles fly).  The components are along the mean wind (``u``), across it
 (``v``) and vertical (``w``, positive down), rotated into NED.
@@ -86,58 +90,63 @@ def _van_loan(a: np.ndarray, g: np.ndarray, dt: float) -> tuple[np.ndarray, np.n
 
 
 class _Filter:
-    """One Dryden component on the grid: ``order`` 1 (``u``) or 2 (``v``, ``w``), gain and time
-    constant from ``(sigma, L, V)``; coefficients on a 2 % grid of airspeeds."""
+    """One Dryden component on the grid: ``order`` 1 (``u``) or 2 (``v``, ``w``), of unit ``sigma``
+    and scaled by the ``sigma`` given at every step.  Its dynamics depend on ``tau = L / V`` alone
+    (the low-altitude model's ``L`` changes with the height, the airspeed with the flight); the
+    discretisations are kept on a 2 % grid of ``tau``.  The filter is realised in observable
+    canonical form, whose first state is the output: when ``tau`` or ``sigma`` changes the
+    turbulence stays continuous (only its derivatives change), so the angular components, which
+    differentiate it, see no step."""
 
-    def __init__(self, order: int, sigma: float, length_m: float, grid_s: float):
-        self.order, self.sigma, self.L, self.dt = order, sigma, length_m, grid_s
+    def __init__(self, order: int, grid_s: float):
+        self.order, self.dt = order, grid_s
         self.z = [0.0] * order
         self._key = None
         self._cache: dict[int, tuple] = {}
 
-    def _matrices(self, v: float):
-        """The discretisation at airspeed ``v``, on a 2 % grid of airspeeds (``V = exp(k / 50)``),
-        each computed once: a realisation is a function of the grid points the airspeed visits."""
-        key = round(math.log(v) * 50.0)
+    def _matrices(self, tau: float) -> None:
+        """The discretisation at ``tau`` (s), on a 2 % grid (``tau = exp(k / 50)``), each computed
+        once: a realisation is a function of the grid points ``tau`` visits."""
+        key = round(math.log(tau) * 50.0)
         if key == self._key:
             return
         self._key = key
         hit = self._cache.get(key)
         if hit is None:
             hit = self._cache[key] = self._compute(math.exp(key / 50.0))
-        self.c, self.ad, self.lq, self.p_stat, self._ad, self._lq = hit
+        self.tau, self.ad, self.lq, self.p_stat, self._ad, self._lq = hit
 
-    def _compute(self, v: float):
-        tau = self.L / v
-        # one-sided unit spectral density in rad/s = a two-sided density of 1/2: delta strength pi
+    def _compute(self, tau: float):
+        # one-sided unit spectral density in rad/s = a two-sided density of 1/2: delta strength pi.
+        # order 1: H = k / (1 + tau s), k = sqrt(2 tau / pi); order 2: H = k (1 + sqrt(3) tau s) /
+        # (1 + tau s)^2 = (b1 s + b0) / (s^2 + a1 s + a0), k = sqrt(tau / pi): x1' = -a1 x1 + x2 + b1 n,
+        # x2' = -a0 x1 + b0 n, output x1
+        rpi = math.sqrt(math.pi)
         if self.order == 1:
-            k = self.sigma * math.sqrt(2.0 * self.L / (math.pi * v))
+            k = math.sqrt(2.0 * tau / math.pi)
             a = np.array([[-1.0 / tau]])
-            g = np.array([[k / tau * math.sqrt(math.pi)]])
-            c = [1.0]
+            g = np.array([[rpi * k / tau]])
         else:
-            k = self.sigma * math.sqrt(self.L / (math.pi * v))
-            a = np.array([[0.0, 1.0], [-1.0 / tau ** 2, -2.0 / tau]])
-            g = np.array([[0.0], [math.sqrt(math.pi) / tau ** 2]])
-            c = [k, k * math.sqrt(3.0) * tau]
+            k = math.sqrt(tau / math.pi)
+            a = np.array([[-2.0 / tau, 1.0], [-1.0 / tau ** 2, 0.0]])
+            g = np.array([[rpi * k * math.sqrt(3.0) / tau], [rpi * k / tau ** 2]])
         from scipy.linalg import solve_continuous_lyapunov
         ad, qd = _van_loan(a, g, self.dt)
         lq = np.linalg.cholesky(qd + 1e-300 * np.eye(self.order))
         p_stat = solve_continuous_lyapunov(a, -(g @ g.T))
-        return c, ad, lq, p_stat, ad.ravel().tolist(), lq.ravel().tolist()
+        return tau, ad, lq, p_stat, ad.ravel().tolist(), lq.ravel().tolist()
 
-    def start(self, v: float, rng: np.random.Generator) -> float:
-        self._matrices(v)
+    def start(self, sigma: float, tau: float, rng: np.random.Generator) -> float:
+        self._matrices(tau)
         self.z = (np.linalg.cholesky(self.p_stat + 1e-300 * np.eye(self.order)) @ rng.standard_normal(self.order)).tolist()
-        return self.output()
+        return self.output(sigma)
 
-    def output(self) -> float:
-        c, z = self.c, self.z
-        return c[0] * z[0] if self.order == 1 else c[0] * z[0] + c[1] * z[1]
+    def output(self, sigma: float) -> float:
+        return sigma * self.z[0]
 
-    def step(self, v: float, e0: float, e1: float = 0.0) -> float:
+    def step(self, sigma: float, tau: float, e0: float, e1: float = 0.0) -> float:
         """One grid step with the standard normal draws ``e0`` (and ``e1``), plain floats."""
-        self._matrices(v)
+        self._matrices(tau)
         z = self.z
         if self.order == 1:
             z[0] = self._ad[0] * z[0] + self._lq[0] * e0
@@ -146,7 +155,7 @@ class _Filter:
             z0 = a[0] * z[0] + a[1] * z[1] + q[0] * e0
             z1 = a[2] * z[0] + a[3] * z[1] + q[2] * e0 + q[3] * e1
             z[0], z[1] = z0, z1
-        return self.output()
+        return self.output(sigma)
 
 
 @dataclass
@@ -223,13 +232,15 @@ class WindField:
         """Standard normal draws for one grid step (u: 1, v: 2, w: 2, then p: 1), in that order."""
         return self.rng.standard_normal(6 if self.angular else 5).tolist()
 
-    def _grid_step(self, v: float) -> list[float]:
+    def _grid_step(self, v: float, h_m: float) -> list[float]:
         e = self._draw()
+        sig, lm = self.parameters(h_m)
         fu, fv, fw = self._filters[:3]
-        out = [fu.step(v, e[0]), fv.step(v, e[1], e[2]), fw.step(v, e[3], e[4]), 0.0, 0.0, 0.0]
+        out = [fu.step(sig[0], lm[0] / v, e[0]), fv.step(sig[1], lm[1] / v, e[1], e[2]),
+               fw.step(sig[2], lm[2] / v, e[3], e[4]), 0.0, 0.0, 0.0]
         if self.angular:
-            out[3:] = self._angular(v, self._filters[3].step(v, e[5]), self._prev[1], self._prev[2],
-                                    out[1], out[2])
+            p_g = self._filters[3].step(self._sigma_p(sig[2], lm[2]), self._tau_p(v), e[5])
+            out[3:] = self._angular(v, p_g, self._prev[1], self._prev[2], out[1], out[2])
         return out
 
     def _angular(self, v: float, p_g: float, v_old: float, w_old: float, v_g: float, w_g: float) -> list[float]:
@@ -249,19 +260,25 @@ class WindField:
     def sigma_p(self, h_m: float) -> float:
         """The roll gust's standard deviation (rad/s) at height ``h_m`` (module docstring)."""
         sig, lm = self.parameters(h_m)
-        b, lw = self.wingspan_m, lm[2]
-        return sig[2] * math.sqrt(0.8 * math.pi ** 2 / (8.0 * b * lw) * (math.pi * lw / (4.0 * b)) ** (1.0 / 3.0))
+        return self._sigma_p(sig[2], lm[2])
+
+    def _sigma_p(self, sigma_w: float, l_w: float) -> float:
+        b = self.wingspan_m
+        return sigma_w * math.sqrt(0.8 * math.pi ** 2 / (8.0 * b * l_w) * (math.pi * l_w / (4.0 * b)) ** (1.0 / 3.0))
+
+    def _tau_p(self, v: float) -> float:
+        """p: an AR(1) of time constant ``4 b / (pi V)`` (``L = 4 b / pi``), s."""
+        return 4.0 * self.wingspan_m / (math.pi * v)
 
     def _start(self, h_m: float, v: float) -> None:
         sig, lm = self.parameters(h_m)
-        self._filters = [_Filter(1, sig[0], lm[0], self.grid_s), _Filter(2, sig[1], lm[1], self.grid_s),
-                         _Filter(2, sig[2], lm[2], self.grid_s)]
-        self._prev = [f.start(v, self.rng) for f in self._filters] + [0.0, 0.0, 0.0]
-        if self.angular:        # p: an AR(1) of time constant 4 b / (pi V) (L = 4 b / pi)
-            self._filters.append(_Filter(1, self.sigma_p(h_m), 4.0 * self.wingspan_m / math.pi, self.grid_s))
-            self._prev[3] = self._filters[3].start(v, self.rng)
+        self._filters = [_Filter(1, self.grid_s), _Filter(2, self.grid_s), _Filter(2, self.grid_s)]
+        self._prev = [f.start(sig[i], lm[i] / v, self.rng) for i, f in enumerate(self._filters)] + [0.0, 0.0, 0.0]
+        if self.angular:
+            self._filters.append(_Filter(1, self.grid_s))
+            self._prev[3] = self._filters[3].start(self._sigma_p(sig[2], lm[2]), self._tau_p(v), self.rng)
             self._e_wv = [0.0, 0.0]         # lags at rest: q = r = 0 at the start
-        self._next = self._grid_step(v)
+        self._next = self._grid_step(v, h_m)
 
     def turbulence(self, t_s: float, h_m: float, airspeed_m_s: float) -> list[float]:
         """The turbulence (along, across, down; then p, q, r in body axes, zero without the
@@ -272,7 +289,7 @@ class WindField:
         while t_s > self._t_grid + self.grid_s:
             self._t_grid += self.grid_s
             self._prev = self._next
-            self._next = self._grid_step(v)
+            self._next = self._grid_step(v, h_m)
         a = (t_s - self._t_grid) / self.grid_s
         p, n = self._prev, self._next
         return [p[i] + a * (n[i] - p[i]) for i in range(6)]
