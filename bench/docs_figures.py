@@ -145,12 +145,26 @@ def lockstep(path: Path) -> str:
     return "```text\n" + path.read_text().rstrip("\n") + "\n```"
 
 
-def ardupilot_derive() -> str:
-    r = subprocess.run([sys.executable, "-m", "sitl.ardupilot.derive"], cwd=ROOT, capture_output=True, text=True,
-                       timeout=600)
+def _derive(module: str, *args: str) -> str:
+    r = subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
     if r.returncode != 0:
-        raise SystemExit(f"docs_figures: sitl.ardupilot.derive failed ({r.returncode}): {r.stderr.strip()}")
-    return "```text\n" + r.stdout.strip() + "\n```"
+        raise SystemExit(f"docs_figures: {module} failed ({r.returncode}): {r.stderr.strip()}")
+    return r.stdout.strip()
+
+
+def ardupilot_derive() -> str:
+    return "```text\n" + _derive("sitl.ardupilot.derive") + "\n```"
+
+
+def px4_trims() -> str:
+    """The fixed-wing level trims and their stall margins of both PX4 airframes (sitl.px4.derive)."""
+    parts = []
+    for v in ("tailsitter", "tiltwing"):
+        lines = _derive("sitl.px4.derive", v).splitlines()
+        k = next(i for i, ln in enumerate(lines) if ln.startswith("fixed-wing level trims"))
+        trims = [ln for ln in lines[k + 1:] if ln.startswith("  ") and "m/s:" in ln]
+        parts.append(f"{lines[0]}\n{lines[k]}\n" + "\n".join(trims))
+    return "```text\n" + "\n\n".join(parts) + "\n```"
 
 
 def replace_block(text: str, name: str, body: str) -> str:
@@ -163,6 +177,8 @@ def replace_block(text: str, name: str, body: str) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--px4", type=Path, action="append", default=[], help="a table from bench/missions_campaign.py --md")
+    ap.add_argument("--px4-weather", type=Path, action="append", default=[],
+                    help="a table from bench/missions_campaign.py --wind/--turbulence --md (docs/px4.md)")
     ap.add_argument("--builtin", type=Path, action="append", default=[],
                     help="a table from bench/missions_campaign.py --autopilot builtin --md")
     ap.add_argument("--ardupilot", type=Path, action="append", default=[],
@@ -184,6 +200,9 @@ def main() -> int:
     if args.px4:
         blocks["README.md"]["px4_summary"] = px4_summary(args.px4)
         blocks["docs/px4.md"]["px4_results"] = px4_results(args.px4)
+    if args.px4_weather:
+        blocks["docs/px4.md"]["px4_weather"] = px4_results(args.px4_weather)
+    blocks["docs/px4.md"]["px4_trims"] = px4_trims()
     if args.builtin:
         blocks["README.md"]["builtin_summary"] = px4_summary(args.builtin)
         blocks["docs/autopilot.md"]["builtin_results"] = px4_results(args.builtin)

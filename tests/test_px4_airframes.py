@@ -241,6 +241,34 @@ def test_airframe_airspeeds_all_have_a_level_trim_in_its_throttle_band(derived):
     assert all(a.px4_throttle < b.px4_throttle and a.pitch_deg > b.pitch_deg for a, b in zip(ts, ts[1:]))
 
 
+def test_airframe_airspeeds_keep_a_stall_margin_that_light_turbulence_does_not_use_up(derived):
+    """In level flight at the airspeed the transition ends at (VT_ARSP_TRANS) the wing has angle of
+    attack in hand before it stalls; at the cruise (FW_AIRSPD_TRIM) more than the 2-sigma vertical gust
+    of light turbulence (MIL-F-8785C: sigma_w = 0.1 W20 = 0.77 m/s, a gust angle of asin(sigma_w / V)),
+    and for the tilt-wing, whose wing stalls before its canard and pitches the nose up, 3 sigma at the
+    cruise and 2 sigma from FW_AIRSPD_MIN; the margin grows with the airspeed; at FW_AIRSPD_STALL
+    (where it trims) about none is left."""
+    from sitl.disturbances.turbulence import W20_M_S
+    p = derived.params
+    sigma_w = 0.1 * W20_M_S["light"]
+    trans, lo, trim, hi = p["VT_ARSP_TRANS"], p["FW_AIRSPD_MIN"], p["FW_AIRSPD_TRIM"], p["FW_AIRSPD_MAX"]
+    margin = {V: min(t.stall_margin_wing_deg, t.stall_margin_fore_deg)
+              for V in sorted({trans, lo, trim, hi}) for t in [derived.fw_trim(V)]}
+
+    def gust_deg(V: float, n: float) -> float:
+        return n * math.degrees(math.asin(sigma_w / V))
+    assert margin[trans] > 2.0
+    assert margin[trim] > gust_deg(trim, 2.0)
+    if derived.v.name == "tiltwing":
+        assert margin[trim] > gust_deg(trim, 3.0)
+        assert margin[lo] > gust_deg(lo, 2.0)
+    speeds = sorted(margin)
+    assert all(margin[a] < margin[b] for a, b in zip(speeds, speeds[1:]))
+    t = derived.fw_trim(p["FW_AIRSPD_STALL"])
+    if t.residual < 1e-6:
+        assert -0.5 < min(t.stall_margin_wing_deg, t.stall_margin_fore_deg) < 1.5
+
+
 def test_every_airframe_parameter_exists_in_the_px4_build():
     """A parameter PX4 does not have is skipped with one console line and the airframe silently
     loses it (``MPC_USE_HTE`` is not in every PX4): every one must be in the build's metadata."""

@@ -15,7 +15,9 @@ figures are what PX4 meets through the bridge:
 * **fixed-wing level trims** at the airframe's airspeeds (``FW_AIRSPD_MIN/TRIM/MAX``, and
   ``VT_ARSP_TRANS``): pitch, the common motor output, PX4's throttle (the thrust model of that
   output) and the pitch servo output, solved as ``dv_N/dt = 0``, ``dq/dt = 0`` with the tilt
-  servos at their fixed-wing end (+1) and every motor on one output (PX4's fixed-wing throttle).
+  servos at their fixed-wing end (+1) and every motor on one output (PX4's fixed-wing throttle),
+  with the stall margins there (``state.OUT_STALL_MARGIN``: the angle of attack, deg, a gust or a
+  pull-up may add before the wing, or the canard, stalls).
 """
 from __future__ import annotations
 
@@ -53,6 +55,8 @@ class Trim:
     px4_throttle: float
     pitch_servo_output: float
     residual: float
+    stall_margin_wing_deg: float = math.nan
+    stall_margin_fore_deg: float = math.nan
 
 
 class Airframe:
@@ -181,7 +185,12 @@ class Airframe:
         if ok:
             best = min(ok, key=lambda sol: sol.x[0])
         th, t, p = best.x
-        return Trim(airspeed_m_s, math.degrees(th), t, self.thrust_model(t), p, float(np.abs(best.fun).max()))
+        c, x = pieces(best.x)
+        u = self.commands(c)
+        x[S.I_ACT0:] = self.v.steady_actuator_states(u)
+        out = self.v.outputs(0.0, x, u)
+        return Trim(airspeed_m_s, math.degrees(th), t, self.thrust_model(t), p, float(np.abs(best.fun).max()),
+                    math.degrees(out[S.OUT_STALL_MARGIN]), math.degrees(out[S.OUT_STALL_MARGIN + 1]))
 
     def effectiveness(self, x: np.ndarray, c0: np.ndarray, frame_fw: bool) -> dict[int, np.ndarray]:
         """Angular acceleration per unit of each output about ``(x, c0)``: PX4's body frame, or the
@@ -230,7 +239,8 @@ def report(name: str) -> str:
         trims.append(t)
         ok = "" if t.residual < 1e-4 else f"   NO TRIM (residual {t.residual:.2g})"
         lines.append(f"  {V:5.1f} m/s: pitch {t.pitch_deg:+5.1f} deg, motor output {t.motor_output:.3f}, PX4 throttle "
-                     f"{t.px4_throttle:.3f}, pitch servo output {t.pitch_servo_output:+.3f}{ok}")
+                     f"{t.px4_throttle:.3f}, pitch servo output {t.pitch_servo_output:+.3f}, stall margin wing "
+                     f"{t.stall_margin_wing_deg:.1f} deg, fore {t.stall_margin_fore_deg:.1f} deg{ok}")
         if t.residual < 1e-4:
             guess = (math.radians(t.pitch_deg), t.motor_output, t.pitch_servo_output)
     trim_v = p.get("FW_AIRSPD_TRIM")
