@@ -126,4 +126,10 @@ def vehicle_overrides(vehicle, instance: int) -> dict[str, float]:
         except Exception:           # no airframe for this vehicle: PX4's defaults
             pass
     out["MAV_SYS_ID"] = instance + 1
+    try:                            # the pack's cells in series (the physics' battery.cells_nd)
+        import importlib
+        p_cells = importlib.import_module(type(vehicle).__module__).P_CELLS
+        out["BAT1_N_CELLS"] = float(round(vehicle.params[0][p_cells]))
+    except (AttributeError, ImportError, IndexError, TypeError):      # a stand-in without a pack
+        pass
     return out
