@@ -223,3 +223,44 @@ def test_the_air_turning_is_the_body_turning_the_other_way(name):
     c = np.array(wrench(x, u, v.params, np.zeros_like(x))[:6])
     assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
     assert np.abs(a[3:] - c[3:]).max() > 1e-3          # N m: the gust's moment is there
+
+
+@pytest.mark.parametrize("wind_to_deg", [0.0, 30.0, 135.0, -100.0])
+def test_the_turbulence_is_its_wind_axes_turned_by_the_mean_winds_direction(wind_to_deg):
+    """The components are along the mean wind (u), across it (v, to its right: the axes (u, v, w)
+    right-handed with w down) and down (w): the NED turbulence is (u, v) turned by the wind's
+    direction psi, ``n = u cos psi - v sin psi``, ``e = u sin psi + v cos psi``, so that from any
+    direction the same seed gives the same realisation in the wind's axes (here against a twin
+    field's own (u, v, w), sample by sample)."""
+    psi = math.radians(wind_to_deg)
+    mean = (8.0 * math.cos(psi), 8.0 * math.sin(psi), 0.0)
+    wf = WindField(mean_ned_m_s=mean, sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(9))
+    twin = WindField(sigma_m_s=SIGMA, scale_m=SCALE, rng=np.random.default_rng(9))
+    ned = np.array([wf.update(k * 0.004, 50.0, V) for k in range(1000)]) - np.array(mean)
+    uvw = np.array([twin.turbulence(k * 0.004, 50.0, V)[:3] for k in range(1000)])
+    c, s = math.cos(psi), math.sin(psi)
+    along, across = c * ned[:, 0] + s * ned[:, 1], -s * ned[:, 0] + c * ned[:, 1]
+    assert np.abs(uvw).max() > 0.5
+    assert np.abs(along - uvw[:, 0]).max() < 1e-12
+    assert np.abs(across - uvw[:, 1]).max() < 1e-12
+    assert np.abs(ned[:, 2] - uvw[:, 2]).max() < 1e-12
+
+
+@pytest.mark.parametrize("sigma, still", [((2.0, 0.0, 1.0), "r"), ((2.0, 1.5, 0.0), "pq")])
+def test_the_physics_gets_p_q_r_with_q_from_the_vertical_and_r_from_the_lateral_turbulence(sigma, still):
+    """The physics' air slot (``out[3:6]``, body FRD p, q, r): q is the vertical component's
+    gradient along the path and p its rolling spectrum (both zero without vertical turbulence),
+    r the lateral one's (zero without lateral turbulence)."""
+    wf = WindField(sigma_m_s=sigma, scale_m=SCALE, rng=np.random.default_rng(2), wingspan_m=B)
+    out = np.zeros(6)
+    rows = []
+    for k in range(3000):
+        wf.update(k * 0.004, 50.0, V, out)
+        assert np.array_equal(out[3:], wf.last_gust_B)
+        rows.append(out[3:].copy())
+    std = dict(zip("pqr", np.array(rows).std(axis=0)))
+    for axis in "pqr":
+        if axis in still:
+            assert std[axis] < 1e-12, axis
+        else:
+            assert std[axis] > 1e-3, axis
