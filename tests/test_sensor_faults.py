@@ -147,3 +147,72 @@ def test_a_wrong_gps_is_offset_by_its_bias_in_metres(tmp_path):
     east = math.radians((b.lon - a.lon) * 1e-7) * r_n * math.cos(lat)
     assert north == pytest.approx(10.0, abs=0.02) and east == pytest.approx(-5.0, abs=0.02)
     assert (b.alt - a.alt) * 1e-3 == pytest.approx(-2.0, abs=0.002)
+
+
+# --- the compiled kernel, one exchange at a time -------------------------------------------------
+def _kernel(faults, period_s=0.004):
+    """A fault table for ``faults`` ((t_s, unit, type, {params})) and a function that runs one
+    exchange at ``t_s`` on the measurements ``meas``, returning what is sent and the bits off."""
+    from sitl.disturbances.faults import Fault
+    from sitl.disturbances.sensor_faults import DEVIATES, T_SENT, SensorFaults, apply_sensor_faults
+    from sitl.sensors import M_N
+    sf = SensorFaults([Fault(t, u, ty, **kw) for t, u, ty, kw in faults], period_s)
+    z = np.random.default_rng(0).standard_normal(DEVIATES)
+
+    def exchange(t_s, meas):
+        sf.update(t_s)
+        _, off = apply_sensor_faults(sf.table, np.asarray(meas, dtype=float), z, 0)
+        return sf.table[T_SENT:T_SENT + M_N].copy(), off
+    return exchange
+
+
+def _meas(k: int) -> np.ndarray:
+    """Measurements that differ on every channel and at every exchange ``k``."""
+    from sitl.sensors import M_N, M_PRESSURE, M_PRESSURE_ALT
+    from vehicle_models.atmosphere import pressure_altitude_m
+    m = np.arange(1.0, M_N + 1.0) * (1.0 + 0.01 * k)
+    m[M_PRESSURE] = 101325.0 - 12.0 * k
+    m[M_PRESSURE_ALT] = pressure_altitude_m(m[M_PRESSURE])
+    return m
+
+
+def test_a_stuck_sensor_holds_each_axis_at_its_own_last_value():
+    from sitl.sensors import M_ACCEL, M_GYRO, M_MAG, M_PRESSURE
+    ex = _kernel([(0.1, u, "stuck", {}) for u in ("sensor_accel", "sensor_gyro", "sensor_mag", "sensor_baro")])
+    for k in range(25):
+        sent, _ = ex(k * 0.004, _meas(k))
+    last = _meas(24)
+    for k in range(25, 40):
+        sent, off = ex(k * 0.004, _meas(k))
+        assert off == 0
+        for i0, n in ((M_ACCEL, 3), (M_GYRO, 3), (M_MAG, 3), (M_PRESSURE, 1)):
+            assert sent[i0:i0 + n].tolist() == last[i0:i0 + n].tolist(), (k, i0)
+
+
+def test_a_wrong_sensor_is_scale_times_the_measurement_plus_its_bias_per_axis():
+    from sitl.sensors import M_ACCEL, M_GYRO, M_PRESSURE, M_PRESSURE_ALT
+    from vehicle_models.atmosphere import pressure_altitude_m
+    ex = _kernel([(0.0, "sensor_accel", "wrong", {"scale": 1.5, "bias": (0.5, -1.0, 2.0)}),
+                  (0.0, "sensor_baro", "wrong", {"bias": 120.0})])
+    m = _meas(3)
+    sent, _ = ex(0.0, m)
+    assert sent[M_ACCEL:M_ACCEL + 3] == pytest.approx(1.5 * m[M_ACCEL:M_ACCEL + 3] + [0.5, -1.0, 2.0], rel=1e-15)
+    assert sent[M_GYRO:M_GYRO + 3].tolist() == m[M_GYRO:M_GYRO + 3].tolist()        # the others untouched
+    assert sent[M_PRESSURE] == m[M_PRESSURE] + 120.0
+    # the altimeter reads the wrong pressure: 120 Pa more is rho g dh lower, about 10 m at sea level
+    assert sent[M_PRESSURE_ALT] == pytest.approx(pressure_altitude_m(m[M_PRESSURE] + 120.0), abs=1e-9)
+    assert sent[M_PRESSURE_ALT] - m[M_PRESSURE_ALT] == pytest.approx(-120.0 / (1.225 * 9.80665), rel=0.01)
+
+
+def test_a_delayed_sensor_sends_the_measurement_of_exactly_its_delay_earlier():
+    from sitl.sensors import M_GYRO, M_PRESSURE
+    period = 0.004
+    ex = _kernel([(0.2, "sensor_gyro", "delayed", {"delay_s": 0.1})], period)
+    delay = round(0.1 / period)
+    for k in range(120):
+        sent, _ = ex(k * period, _meas(k))
+        if k * period >= 0.2:
+            assert sent[M_GYRO:M_GYRO + 3].tolist() == _meas(k - delay)[M_GYRO:M_GYRO + 3].tolist(), k
+        else:
+            assert sent[M_GYRO:M_GYRO + 3].tolist() == _meas(k)[M_GYRO:M_GYRO + 3].tolist(), k
+        assert sent[M_PRESSURE] == _meas(k)[M_PRESSURE]
