@@ -12,7 +12,7 @@ import pytest
 
 from sitl import cli
 from vehicle_models import state as S
-from vehicle_models.battery import CELL_V_PTS, SOC_PTS, cell_rest_voltage
+from vehicle_models.battery import CELL_V_PTS, MIN_CELL_V, SOC_PTS, cell_rest_voltage, pack_operating_point
 from vehicle_models.frames import euler_to_quat
 from vehicle_models.tailsitter import DEFAULT_FILE, P_CELLS, P_OMEGA_MAX, P_RINT, Tailsitter
 
@@ -120,3 +120,73 @@ def test_a_pack_flown_past_empty_is_reported_and_loses_its_thrust(tmp_path: Path
     om = data[:, cols.index("act_motor_left")]
     assert om[-1] < 0.5 * om[k]                  # past empty the motors lose their speed
     assert b["min_voltage_V"] < 4 * 3.27 and b["remaining_pct"] == 0.0
+    # collapsed (below the 4-cell pack's current floor, 4 x MIN_CELL_V): the current is the power
+    # over that floor, and the charge goes on being its integral, to the end of the run
+    volts, power = data[:, cols.index("battery_V")], data[:, cols.index("power_W")]
+    collapsed = volts < 4 * MIN_CELL_V
+    assert collapsed.sum() > 10 and power[collapsed].min() > 0.0
+    assert amps[collapsed] == pytest.approx(power[collapsed] / (4 * MIN_CELL_V), rel=1e-6)
+    assert np.trapezoid(amps, t) / 3.6 == pytest.approx(q[-1], rel=0.05)
+
+
+@pytest.mark.parametrize("soc", [1.0, 0.5, 0.0, -0.05, -0.099, -0.1, -0.3])
+def test_a_pack_is_its_cells_in_series_full_empty_or_collapsed(soc):
+    """n cells in series with n times the resistance delivering n times the power are n cells of
+    one: n times the voltage, the same current, whatever the state of charge; collapsed (past
+    10 % over-discharge: no rest voltage) the current is P / (n MIN_CELL_V)."""
+    cap, r, p = 2000.0, 0.01, 60.0
+    v1, i1 = pack_operating_point((1.0 - soc) * cap, cap, 1.0, r, p)
+    for n in (4.0, 6.0):
+        vn, i_n = pack_operating_point((1.0 - soc) * cap, cap, n, n * r, n * p)
+        assert vn == pytest.approx(n * v1, rel=1e-12, abs=1e-12) and i_n == pytest.approx(i1, rel=1e-12)
+        if vn < n * MIN_CELL_V:
+            assert i_n == pytest.approx(n * p / (n * MIN_CELL_V), rel=1e-12)
+        else:
+            assert vn * i_n == pytest.approx(n * p, rel=1e-12)
+    assert (v1 == 0.0) == (soc <= -0.1) and (v1 < MIN_CELL_V) == (soc < -0.09)
+
+
+def test_a_battery_fault_sags_the_pack_and_ok_restores_it(ts):
+    """``wrong`` with resistance_factor k: the load line with k R (V = V_oc - k R I, V I = P), the
+    voltage lower; ``off``: every motor stopped, servos not; ``ok``: the healthy pack's voltage
+    and the motors' commands again."""
+    from sitl.disturbances.faults import Fault, FaultSchedule
+    p = ts.params[0]
+    r0 = float(p[P_RINT])
+    u = ts.command_vector({"motor_left": 0.6, "motor_right": 0.6, "elevon_left": 0.3})
+    x = _state(ts, u, 500.0)
+    healthy = ts.outputs(0.0, x, u)[S.OUT_BATT_V]
+    sched = FaultSchedule((Fault(1.0, "battery", "wrong", resistance_factor=3.0), Fault(2.0, "battery", "off"),
+                           Fault(3.0, "battery", "ok")), ts)
+    try:
+        sched.apply(1.0, u)
+        out = ts.outputs(0.0, x, u)
+        v, i, power = out[S.OUT_BATT_V], out[S.OUT_BATT_A], out[S.OUT_POWER]
+        e = p[P_CELLS] * cell_rest_voltage(1.0 - 500.0 / ts.capacity_mAh)
+        assert v == pytest.approx(e - 3.0 * r0 * i, rel=1e-12) and v * i == pytest.approx(power, rel=1e-12)
+        assert healthy - v > 1.0
+        names = [a.name for a in ts.actuators]
+        off = sched.apply(2.0, u)
+        assert [off[names.index(m)] for m in ("motor_left", "motor_right")] == [0.0, 0.0]
+        assert off[names.index("elevon_left")] == u[names.index("elevon_left")]
+        back = sched.apply(3.0, u)
+        assert ts.outputs(0.0, x, u)[S.OUT_BATT_V] == healthy
+        assert back.tolist() == u.tolist()
+    finally:
+        p[P_RINT] = r0
+
+
+def test_a_stuck_servo_holds_the_command_it_had_until_ok(ts):
+    from sitl.disturbances.faults import Fault, FaultSchedule
+    names = [a.name for a in ts.actuators]
+    i = names.index("elevon_left")
+    sched = FaultSchedule((Fault(1.0, "servo", "stuck", instance="elevon_left"),
+                           Fault(3.0, "servo", "ok", instance="elevon_left")), ts)
+    u = ts.command_vector({"elevon_left": 0.3, "elevon_right": -0.2})
+    assert sched.apply(0.5, u)[i] == pytest.approx(0.3)
+    assert sched.apply(1.0, u)[i] == pytest.approx(0.3)
+    for t, cmd in ((1.5, 0.9), (2.0, -0.7)):
+        u2 = ts.command_vector({"elevon_left": cmd, "elevon_right": cmd})
+        out = sched.apply(t, u2)
+        assert out[i] == pytest.approx(0.3) and out[names.index("elevon_right")] == pytest.approx(cmd)
+    assert sched.apply(3.0, u2)[i] == pytest.approx(-0.7)
