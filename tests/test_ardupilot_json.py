@@ -43,6 +43,7 @@ from sitl.ardupilot.json_link import (
 )
 from sitl.controllers import SourceError
 from vehicle_models import state as S
+from vehicle_models.atmosphere import RHO0_KG_M3
 
 G = 9.80665
 DEADLINE_S = 10.0      # no fake-peer wait is longer than this
@@ -587,6 +588,97 @@ def test_frame_rate_must_be_the_configured_one(link):
         ap2.send(k, frame_rate=1001)
         b2.update(k * 1000, x)
     assert b2.stats()["frame_rate_hz"] == 1001 and "SIM_RATE_HZ" in b2.warnings_printed[0]
+
+
+def test_a_frame_at_the_right_rate_ends_a_mismatch_streak(link):
+    """FRAME_RATE_PATIENCE counts *consecutive* frames at a wrong rate: two wrong, one right, over
+    and over never fails (a jittery rate_hz is not a wrong SIM_RATE_HZ); three in a row do."""
+    b, ap = link()
+    x = rest_state()
+    ap.send(0, frame_rate=1200)
+    b.reset(0, x)
+    k = 0
+    for rate in [1001, 999, 1000] * 4:
+        k += 1
+        ap.send(k, frame_rate=rate)
+        b.update(k * 1000, x)
+    assert b.stats()["frame_rate_mismatches"] == 8
+    with pytest.raises(SourceError, match="SIM_RATE_HZ"):
+        for rate in (1001, 1001, 1001):
+            k += 1
+            ap.send(k, frame_rate=rate)
+            b.update(k * 1000, x)
+
+
+def test_a_restarted_ardupilots_boot_rate_is_no_mismatch(link):
+    """A restarted ArduPilot's first packet carries its compiled-in rate again (1200 Hz), as the
+    first one did: not a frame-rate mismatch, nor the start of a streak."""
+    b, ap = link()
+    x = rest_state()
+    ap.send(0, frame_rate=1200)
+    b.reset(0, x)
+    for k in (1, 2):
+        ap.send(k, frame_rate=1001)             # a streak of two
+        b.update(k * 1000, x)
+    restarted = FakeArduPilot(b)
+    try:
+        restarted.send(0, frame_rate=1200)
+        b.update(3000, x)
+        assert b.stats()["restarts"] == 1 and b.stats()["frame_rate_mismatches"] == 2
+        for k in (1, 2):
+            restarted.send(k, frame_rate=1001)  # a new streak: two, not four
+            b.update((3 + k) * 1000, x)
+        assert b.stats()["frame_rate_mismatches"] == 4
+    finally:
+        restarted.close()
+
+
+class _Flying(StubVehicle):
+    """A stand-in whose outputs are an airspeed, angles of attack and sideslip and a density."""
+
+    def __init__(self, airspeed, alpha, beta, rho):
+        self.o = (airspeed, alpha, beta, rho)
+
+    def outputs(self, t, x, u):
+        o = super().outputs(t, x, u)
+        o[S.OUT_AIRSPEED], o[S.OUT_ALPHA], o[S.OUT_BETA], o[S.OUT_RHO] = self.o
+        return o
+
+
+@pytest.mark.parametrize("airspeed, alpha_deg, beta_deg, rho", [
+    (20.0, 0.0, 0.0, RHO0_KG_M3), (20.0, 0.0, 0.0, RHO0_KG_M3 / 4.0), (20.0, 0.0, 0.0, 0.9093),
+    (25.0, 60.0, 0.0, 1.0), (25.0, 10.0, -20.0, 1.1), (15.0, 180.0, 0.0, RHO0_KG_M3), (15.0, 0.0, 120.0, 1.0)])
+def test_the_pitot_reads_the_equivalent_airspeed_of_the_forward_air_velocity(airspeed, alpha_deg, beta_deg, rho):
+    """A pitot tube along the body x axis measures the dynamic pressure of the air along it,
+    1/2 rho (V cos alpha cos beta)^2, and reports the equivalent airspeed: the speed that gives that
+    dynamic pressure at sea-level density, 1/2 rho0 EAS^2 (so EAS = TAS sqrt(rho / rho0): at a
+    quarter of rho0, half the true airspeed); air from behind reads 0."""
+    b = JsonBridge(_Flying(airspeed, math.radians(alpha_deg), math.radians(beta_deg), rho), [], 1000, port=0)
+    try:
+        eas = ArduPilotReader().feed(b._reply(1_000, rest_state()))["airspeed"]
+    finally:
+        b.close()
+    fwd = airspeed * math.cos(math.radians(alpha_deg)) * math.cos(math.radians(beta_deg))
+    assert eas >= 0.0
+    assert 0.5 * RHO0_KG_M3 * eas ** 2 == pytest.approx(0.5 * rho * max(fwd, 0.0) ** 2, rel=1e-5, abs=1e-9)
+
+
+def test_the_rangefinder_reads_the_slant_range_to_the_ground():
+    """The distance along the rangefinder's axis to flat ground: h / cos(tilt) for a tilt under
+    60 deg, its maximum beyond (or out of range)."""
+    from vehicle_models.frames import euler_to_quat
+    b = JsonBridge(StubVehicle(), [], 1000, port=0, rangefinder_max_m=40.0)
+    try:
+        for roll_deg, pitch_deg, h, expect in ((0.0, 0.0, 10.0, 10.0), (30.0, 0.0, 10.0, 10.0 / math.cos(math.radians(30))),
+                                               (0.0, -45.0, 12.0, 12.0 * math.sqrt(2.0)), (0.0, 70.0, 10.0, 40.0),
+                                               (20.0, 0.0, 39.0, 40.0)):
+            x = rest_state()
+            x[S.I_Q0:S.I_Q0 + 4] = euler_to_quat(math.radians(roll_deg), math.radians(pitch_deg), 0.3)
+            x[2] = -h
+            got = ArduPilotReader().feed(b._reply(1_000, x))["rng_1"]
+            assert got == pytest.approx(expect, rel=1e-6), (roll_deg, pitch_deg, h)
+    finally:
+        b.close()
 
 
 def test_non_finite_state_fails_the_run(link):
