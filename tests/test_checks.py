@@ -118,3 +118,64 @@ def test_max_roll_is_the_wings_bank_defined_at_any_pitch(euler_deg, bank_deg):
     (r,) = checks.results()
     assert r["value"] == pytest.approx(abs(bank_deg), abs=1e-3)
     assert r["ok"] == (abs(bank_deg) <= 10.0)
+
+
+def _judge(specs, rows):
+    """The checks ``specs`` judged on log rows given as {column: value} (the rest 0), in order."""
+    from sitl.ci.checks import CheckMonitor, parse_checks
+    from sitl.runner import BASE_COLUMNS
+    cols = BASE_COLUMNS + ["ap_vtol_state"]
+    mon = CheckMonitor(parse_checks(specs, "x.toml"), cols, "x.toml")
+    for r in rows:
+        row = [0.0] * len(cols)
+        row[cols.index("qw")] = 1.0
+        for k, v in r.items():
+            row[cols.index(k)] = v
+        mon.update(row)
+    return mon.results()
+
+
+def _descent(t_end, vd_end, h_end, n_end=0.0):
+    """Down from 20 m to the ground (h = 0) by t = 10 s, then rows to ``t_end`` ending at
+    ``h_end`` with vertical speed ``vd_end`` (NED: > 0 down) at ``n_end`` north."""
+    rows = [{"t_s": 0.5 * k, "down_m": -20.0 + k, "vd_m_s": 2.0} for k in range(21)]
+    rows += [{"t_s": 10.0 + 0.5 * k, "down_m": 0.0} for k in range(1, 2 * int(t_end - 10.0))]
+    rows.append({"t_s": t_end, "down_m": -h_end, "vd_m_s": vd_end, "north_m": n_end})
+    return rows
+
+
+@pytest.mark.parametrize("vd_end, h_end, n_end, ok", [
+    (0.0, 0.0, 1.0, True),          # at rest on the ground, 1 m from the point
+    (0.2, 0.1, 0.0, True),          # settling on its gear
+    (-2.0, 0.0, 0.0, False),        # climbing away from the ground (the speed's size counts)
+    (2.0, 0.0, 0.0, False),         # still sinking
+    (0.0, 10.0, 0.0, False),        # hovering 10 m up: at rest, not on the ground
+    (0.0, 0.0, 4.0, False)])        # at rest outside the radius
+def test_landed_within_is_at_rest_on_the_ground_inside_the_radius(vd_end, h_end, n_end, ok):
+    (r,) = _judge([{"kind": "landed_within", "point_ne_m": [0.0, 0.0], "radius_m": 3.0}],
+                  _descent(20.0, vd_end, h_end, n_end))
+    assert r["ok"] is ok, r
+    assert r["value"] == pytest.approx(n_end) and r["margin"] == pytest.approx(3.0 - n_end)
+
+
+def test_sideslip_counts_only_above_5_m_s_and_pitch_is_taken_from_its_reference():
+    rows = [{"t_s": 0.0, "airspeed_m_s": 3.0, "beta_deg": -40.0, "pitch_deg": 88.0},    # hover: no sideslip
+            {"t_s": 1.0, "airspeed_m_s": 12.0, "beta_deg": -4.0, "pitch_deg": 95.0},
+            {"t_s": 2.0, "airspeed_m_s": 15.0, "beta_deg": 2.5, "pitch_deg": 84.0}]
+    beta, pitch, early = _judge([{"kind": "max_sideslip_deg", "limit": 5.0},
+                                 {"kind": "max_pitch_deg", "limit": 5.0, "pitch_ref_deg": 90.0},
+                                 {"kind": "max_pitch_deg", "limit": 5.0, "pitch_ref_deg": 90.0, "to_s": 1.5}], rows)
+    assert beta["ok"] and beta["value"] == pytest.approx(4.0) and beta["margin"] == pytest.approx(1.0)
+    assert not pitch["ok"] and pitch["value"] == pytest.approx(6.0) and pitch["margin"] == pytest.approx(-1.0)
+    assert early["ok"] and early["value"] == pytest.approx(5.0)          # the window ends before 2 s
+
+
+def test_vtol_state_must_be_reached_by_its_time_and_energy_is_the_most_drawn():
+    rows = [{"t_s": t, "ap_vtol_state": s, "charge_used_mAh": q}
+            for t, s, q in ((0.0, 3, 0.0), (5.0, 1, 100.0), (9.0, 4, 250.0), (12.0, 4, 400.0))]
+    late, in_time, budget = _judge([{"kind": "vtol_state", "state": "FW", "by_s": 8.0},
+                                    {"kind": "vtol_state", "state": "FW", "by_s": 10.0},
+                                    {"kind": "energy_budget", "max_mAh": 350.0}], rows)
+    assert not late["ok"] and late["value"] is None
+    assert in_time["ok"] and in_time["value"] == 9.0 and in_time["margin"] == pytest.approx(1.0)
+    assert not budget["ok"] and budget["value"] == 400.0 and budget["margin"] == pytest.approx(-50.0)

@@ -173,3 +173,51 @@ radius_m = 10
     assert len(added) == 1 and not added[0]["ok"]
     own = [c for c in checks if c not in added]
     assert own and all(c["ok"] for c in own)
+
+
+def _outcomes(tmp_path: Path):
+    """A suite's results of every kind, by case: (status, figures) per repeat."""
+    from sitl.ci.suite import Case, Outcome, Suite
+    plan = {"steady": ["passed", "passed"], "flaky": ["passed", "failed", "timeout"], "hung": ["timeout"],
+            "broken": ["error"], "px4": ["skipped", "skipped"], "bad": ["failed"], "slow": ["timeout", "passed"]}
+    cases = {n: Case(n, "scenario", tmp_path / f"{n}.toml") for n in plan}
+    results = [Outcome(cases[n], rep, st, 1.5, f"{n} r{rep}: {st}", tmp_path, figures={"altitude_lost_m": 0.5},
+                       failed=[f"missed {n}"] if st == "failed" else [])
+               for n, sts in plan.items() for rep, st in enumerate(sts, 1)]
+    return Suite("t", tmp_path / "suite.toml", list(cases.values())), results
+
+
+def test_junit_counts_are_the_sums_of_what_each_testcase_holds(tmp_path):
+    """JUnit's counts: a testsuite's tests, failures (failed and timed-out runs: each a <failure>),
+    errors and skipped are the numbers of its testcases with each; <testsuites> carries the sums
+    over its suites (what CI dashboards show as the headline)."""
+    from sitl.ci.suite import junit_xml
+    suite, results = _outcomes(tmp_path)
+    (tmp_path / "junit.xml").write_text(junit_xml(suite, results))
+    root = _check_junit(tmp_path / "junit.xml")
+    total = {"tests": 0, "failures": 0, "errors": 0}
+    for ts in root:
+        cases = ts.findall("testcase")
+        held = {"tests": len(cases), "failures": len(ts.findall("testcase/failure")),
+                "errors": len(ts.findall("testcase/error")), "skipped": len(ts.findall("testcase/skipped"))}
+        assert {k: int(ts.get(k)) for k in held} == held, ts.get("name")
+        for k in total:
+            total[k] += held[k]
+    assert {k: int(root.get(k)) for k in total} == total
+    assert total == {"tests": 12, "failures": 5, "errors": 1}
+    types = sorted(f.get("type") for f in root.iter("failure"))
+    assert types == ["failed", "failed", "timeout", "timeout", "timeout"]
+
+
+def test_the_report_marks_a_case_flaky_when_its_repeats_disagree(tmp_path):
+    from sitl.ci.suite import flakes, report_md
+    suite, results = _outcomes(tmp_path)
+    assert flakes(results) == ["flaky", "slow"]
+    rows = {r.split(" | ")[0].strip("| "): r for r in report_md(suite, results).splitlines() if r.startswith("| ")}
+    assert rows["flaky"].startswith("| flaky | 3 | 1 | 1 | 1 | 0 | yes |")
+    assert rows["steady"].startswith("| steady | 2 | 2 | 0 | 0 | 0 |  |")
+    assert rows["hung"].startswith("| hung | 1 | 0 | 0 | 1 | 0 |  |")         # never passed: failing, not flaky
+    assert rows["broken"].startswith("| broken | 1 | 0 | 1 | 0 | 0 |  |")
+    assert rows["px4"].startswith("| px4 | 2 | 0 | 0 | 0 | 2 |  |")
+    assert rows["slow"].startswith("| slow | 2 | 1 | 0 | 1 | 0 | yes |")      # a timeout is a failure too
+    assert report_md(suite, results).startswith("# t: 4 of 12 passed")

@@ -3,11 +3,14 @@ distributions, grids multiplied), any sample re-run alone gives its log byte for
 keeps what was done, and the same sweep on a Dask LocalCluster gives the same table."""
 from __future__ import annotations
 
+import csv
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sitl.ci.sweep import load_sweep, run_sweep, samples, write_results
@@ -122,3 +125,38 @@ def test_ctrl_c_stops_a_sweep_at_once_and_resume_finishes_it(tmp_path):
     assert (out / "samples" / "0003" / "summary.json").exists() and 1 <= done < 40
     rows = run_sweep(load_sweep(f), out, workers=2, resume=True)
     assert len(rows) == 40 and sum(bool(r.get("resumed")) for r in rows) == done
+
+
+def test_a_normal_parameter_is_drawn_with_its_mean_and_standard_deviation(tmp_path):
+    """``dist = "normal"``: per component, mean ``mean`` and standard deviation ``std`` (2000
+    draws: the sample mean within 4 standard errors, the sample std within 10 %)."""
+    f = tmp_path / "s.toml"
+    f.write_text(f'[sweep]\nscenario = "{HOVER}"\nsamples = 2000\nseed = 3\n'
+                 '[[param]]\nkey = "a"\ndist = "normal"\nmean = [50.0, -2.0]\nstd = [0.5, 4.0]\n'
+                 '[[param]]\nkey = "b"\ndist = "normal"\nmean = 10.0\nstd = 2.0\n')
+    got = samples(load_sweep(f))
+    a = np.array([s["inputs"]["a"] for s in got])
+    b = np.array([s["inputs"]["b"] for s in got])
+    for x, mean, std in ((a[:, 0], 50.0, 0.5), (a[:, 1], -2.0, 4.0), (b, 10.0, 2.0)):
+        assert abs(x.mean() - mean) < 4.0 * std / math.sqrt(len(x))
+        assert x.std() == pytest.approx(std, rel=0.1)
+
+
+def test_the_summary_counts_passes_and_landings_and_gives_each_figures_range(tmp_path):
+    sw = load_sweep(_sweep(tmp_path))
+    rows = [{"index": i, "seed": 100 + i, "initial.position_ned_m": "[0, 0, -50]", "duration_s": "2.0",
+             "ok": ok, "message": "" if ok else f"missed {i}", "wall_s": 1.0, "altitude_lost_m": lost,
+             "min_altitude_m": h}
+            for i, (ok, lost, h) in enumerate(((True, 0.5, 40.0), (False, 3.0, 0.2), (True, 1.0, 30.0),
+                                               (False, 2.0, 25.0)))]
+    out = tmp_path / "out"
+    out.mkdir()
+    write_results(sw, rows, out)
+    md = (out / "summary.md").read_text()
+    assert md.startswith("# hover_wind: 2 of 4 samples passed")
+    assert "1 of 4 samples came down below 1 m" in md
+    assert "| altitude_lost_m | 0.500 | 1.500 | 3.000 | 1.625 |" in md         # min, median, max, mean
+    assert "* 1 (seed 101): missed 1" in md and "* 3 (seed 103): missed 3" in md and "missed 0" not in md
+    with open(out / "results.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert [r["ok"] for r in table] == ["True", "False", "True", "False"]
