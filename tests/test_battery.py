@@ -146,6 +146,21 @@ def test_a_pack_is_its_cells_in_series_full_empty_or_collapsed(soc):
     assert (v1 == 0.0) == (soc <= -0.1) and (v1 < MIN_CELL_V) == (soc < -0.09)
 
 
+@pytest.mark.parametrize("soc", [1.0, 0.3])
+def test_the_load_line_at_no_load_and_past_the_packs_maximum_power(soc):
+    """No load: the rest voltage and no current.  Past the maximum power V_oc^2 / (4 R) (no
+    operating point) the pack sits at the load line's apex V_oc / 2 and the current is P / V."""
+    cap, n, r = 2000.0, 4.0, 0.05
+    e = n * cell_rest_voltage(soc)
+    assert pack_operating_point((1.0 - soc) * cap, cap, n, r, 0.0) == (pytest.approx(e, rel=1e-15), 0.0)
+    p_max = e * e / (4.0 * r)
+    v, i = pack_operating_point((1.0 - soc) * cap, cap, n, r, 0.99 * p_max)
+    assert e / 2 < v < e and v * i == pytest.approx(0.99 * p_max, rel=1e-12)
+    for over in (1.01, 3.0):
+        v, i = pack_operating_point((1.0 - soc) * cap, cap, n, r, over * p_max)
+        assert v == pytest.approx(e / 2, rel=1e-15) and i == pytest.approx(over * p_max / (e / 2), rel=1e-12)
+
+
 def test_a_battery_fault_sags_the_pack_and_ok_restores_it(ts):
     """``wrong`` with resistance_factor k: the load line with k R (V = V_oc - k R I, V I = P), the
     voltage lower; ``off``: every motor stopped, servos not; ``ok``: the healthy pack's voltage
