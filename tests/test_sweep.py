@@ -96,6 +96,10 @@ def test_the_same_sweep_on_a_dask_local_cluster(tmp_path):
     ('[[param]]\nkey = "x"\ndist = "uniform"\nlow = 1\n', "param[0].high"),
     ('[[param]]\nkey = "x"\ndist = "uniform"\nlow = [1, 2]\nhigh = 3\n', "param[0].high"),
     ('[[param]]\nkey = "x"\ndist = "choice"\nvalues = []\n', "param[0].values"),
+    ('[[param]]\nkey = "x"\ndist = "normal"\nmean = 1\nstd = -1\n', "param[0].std"),       # numpy's ValueError before
+    ('[[param]]\nkey = "x"\ndist = "normal"\nmean = [0, 0]\nstd = [1, -0.5]\n', "param[0].std"),
+    ('[[param]]\nkey = "x"\ndist = "uniform"\nlow = nan\nhigh = 1\n', "param[0].low"),
+    ('[[param]]\nkey = "x"\ndist = "normal"\nmean = 0\nstd = inf\n', "param[0].std"),
 ])
 def test_a_bad_parameter_is_named(tmp_path, param, key):
     f = tmp_path / "s.toml"

@@ -118,6 +118,12 @@ def load_sweep(path: str | Path) -> Sweep:
             nums = (a if isinstance(a, list) else [a]) + (b if isinstance(b, list) else [b])
             if shape_a != shape_b or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in nums):
                 raise ConfigError(path, f"{where}.{need[1]}", f"numbers (or lists of the same length) for {need}")
+            for k in need:
+                vals = p[k] if isinstance(p[k], list) else [p[k]]
+                if not all(math.isfinite(v) for v in vals):
+                    raise ConfigError(path, f"{where}.{k}", f"finite numbers, got {p[k]!r}")
+            if dist == "normal" and min(b if isinstance(b, list) else [b]) < 0:
+                raise ConfigError(path, f"{where}.std", f"standard deviations >= 0, got {b!r}")
         params.append(Param(key, dist, {k: p[k] for k in need}))
     return Sweep(str(head.get("name", path.stem)), path, sc, n, seed, params)
 
