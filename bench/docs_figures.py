@@ -183,6 +183,8 @@ def main() -> int:
                     help="a table from bench/missions_campaign.py --autopilot builtin --md")
     ap.add_argument("--ardupilot", type=Path, action="append", default=[],
                     help="a table from bench/missions_campaign.py --autopilot ardupilot --md (docs/ardupilot.md)")
+    ap.add_argument("--ardupilot-weather", type=Path, action="append", default=[],
+                    help="a table from bench/missions_campaign.py --autopilot ardupilot --wind/--turbulence --md")
     ap.add_argument("--ardupilot-lockstep", type=Path, action="append", default=[],
                     help="the output of bench/bench_ardupilot_lockstep.py (docs/ardupilot.md)")
     ap.add_argument("--lockstep", type=Path, help="the output of bench/bench_px4_lockstep.py")
@@ -209,6 +211,8 @@ def main() -> int:
     blocks["docs/ardupilot.md"]["ardupilot_derive"] = ardupilot_derive()
     if args.ardupilot:
         blocks["docs/ardupilot.md"]["ardupilot_results"] = px4_results(args.ardupilot)
+    if args.ardupilot_weather:
+        blocks["docs/ardupilot.md"]["ardupilot_weather"] = px4_results(args.ardupilot_weather)
     if args.ardupilot_lockstep:
         blocks["docs/ardupilot.md"]["ardupilot_lockstep"] = "\n\n".join(lockstep(f) for f in args.ardupilot_lockstep)
     if args.lockstep:
