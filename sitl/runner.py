@@ -277,7 +277,8 @@ def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
         f.writelines(",".join(f"{v:.10g}" for v in r) + "\n" for r in rows)
 
 
-RUN_OUTPUTS = ("log.csv", "summary.json", "corridor.csv")
+RUN_OUTPUTS = ("log.csv", "summary.json", "corridor.csv", "error.log")
+ERROR_LOG = "error.log"
 
 
 def ardupilot_source(vehicle: Vehicle, sc: Scenario):
@@ -324,6 +325,20 @@ def _disturbance_summary(sc: Scenario, wind) -> dict | None:
         out.update({"intensity": d.intensity, "sigma_m_s_at_start": [round(v, 4) for v in sig],
                     "scale_m_at_start": [round(v, 2) for v in lm], "min_airspeed_m_s": d.min_airspeed_m_s})
     return out
+
+
+def internal_error(out: Path, where: str, e: BaseException) -> str:
+    """The one-line message of an internal error at ``where``; its traceback goes to
+    ``out/error.log`` (appended: a later error in the same run keeps the first)."""
+    import traceback
+    path = out / ERROR_LOG
+    try:
+        with path.open("a") as f:
+            f.write(f"{where}:\n{''.join(traceback.format_exception(type(e), e, e.__traceback__))}\n")
+        kept = f"; traceback in {path}"
+    except OSError:
+        kept = ""
+    return f"internal error at {where}: {type(e).__name__}: {e}{kept}"
 
 
 def clear_outputs(out: Path, extra: tuple[str, ...] = ()) -> None:
@@ -463,13 +478,21 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
         message = str(e)
     except KeyboardInterrupt:
         exit_code, message = 130, f"interrupted at t = {clock.t_s:.3f} s"
+    except Exception as e:      # an internal error (a bug, not the flight): a failure, named, never a success
+        exit_code, message = 1, internal_error(out, f"t = {clock.t_s:.6f} s (step {clock.step_index})", e)
     finally:
-        source.close()
-        log.close()
-        bar.done()
+        for close in (source.close, log.close, bar.done):
+            try:
+                close()
+            except Exception as e:          # closing after a failure must not hide it (nor turn it into success)
+                if exit_code == 0:
+                    exit_code, message = 1, internal_error(out, "closing the run", e)
         wall = time.perf_counter() - t_wall0
         final = dict(zip(columns, log.last)) if log.last else {}
-        stats = source.stats()
+        try:
+            stats = source.stats()
+        except Exception as e:
+            stats = {"error": f"{type(e).__name__}: {e}"}
         overall = clock.t_s / wall if wall > 0 else None
         # an autopilot in lockstep: the speed of lockstep itself, its waits reported beside it
         rtf = stats.get("lockstep_real_time_factor", overall) if "lockstep_wall_s" in stats else overall
@@ -505,10 +528,15 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
                 exit_code, message = 1, "checks not met: " + "; ".join(missed)
                 summary.update({"ok": False, "exit_code": exit_code, "message": message})
         if sc.controller_kind == "builtin":
-            summary.update(_builtin_summary(sc, summary, x0_ne, final))
+            try:
+                summary.update(_builtin_summary(sc, summary, x0_ne, final))
+                _write_corridor(vehicle, source, out)
+            except Exception as e:      # the figures of a failed run may not exist: the first error stands
+                if exit_code == 0:
+                    exit_code, message = 1, internal_error(out, "the run's figures", e)
+                summary.update({"ok": False, "exit_code": exit_code, "message": message})
             if not summary["ok"] and exit_code == 0:
                 exit_code, message = 1, "criteria not met: " + "; ".join(summary["criteria_failed"])
                 summary["exit_code"], summary["message"] = exit_code, message
-            _write_corridor(vehicle, source, out)
         (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
     return RunResult(exit_code, summary, message)

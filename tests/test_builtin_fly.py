@@ -5,28 +5,19 @@ and by the run's outputs."""
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from ports import free_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _free_instance() -> int:
     """An instance N whose MAVSDK port 14540+N is free (N in 3..9)."""
-    for n in range(3, 10):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            s.bind(("0.0.0.0", 14540 + n))
-            return n
-        except OSError:
-            continue
-        finally:
-            s.close()
-    pytest.skip("no free MAVSDK port 14543..14549")
+    return free_instance(14540, range(3, 10), "0.0.0.0")
 
 
 def _fly(tmp_path, vehicle: str, *args: str) -> tuple[int, dict, str]:
