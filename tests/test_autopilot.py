@@ -111,19 +111,28 @@ def test_parameters_refuse_unknown_out_of_range_and_non_finite():
 
 
 # --- the endpoint against a pymavlink ground station ------------------------------------------------------
+def endpoint_config(**kw) -> EndpointConfig:
+    """An EndpointConfig of the fields this endpoint has (loopback, ephemeral ports: no fixed GCS
+    port unless asked); a field an older endpoint lacks is left out, so that the defect tests run
+    against it too (each was checked to fail there)."""
+    return EndpointConfig(**{k: v for k, v in kw.items() if k in EndpointConfig.__dataclass_fields__})
+
+
 class Gcs:
     """A pymavlink ground station on an ephemeral loopback port, with the autopilot stepping in a
     thread; ``expect`` waits (bounded) for a message."""
 
     def __init__(self, kind: str = "tailsitter", ready_after_s: float = 0.5, key: bytes | None = None,
-                 gcs_key: bytes | None = None):
+                 gcs_key: bytes | None = None, **cfg):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)   # 10x real time: ~1,500 datagrams/s
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.05)
         self.v = load_vehicle(kind)
         self.x = _ground_state(self.v)
         self.params = ParamTable(vehicle_overrides(self.v, 0))
-        self.ep = Endpoint(EndpointConfig(api_port=self.sock.getsockname()[1], gcs_port=None, signing_key=key),
+        self.ep = Endpoint(endpoint_config(**dict(dict(api_port=self.sock.getsockname()[1], gcs_port=None,
+                                                       gcs_local_port=None, signing_key=key), **cfg)),
                            self.params)
         self.ap = BuiltinAutopilot(self.v, 1000, self.params, endpoint=self.ep, speed_factor=None,
                                    ready_after_s=ready_after_s)
@@ -158,22 +167,34 @@ class Gcs:
     def raw(self, data: bytes) -> None:
         self.sock.sendto(data, self.addr)
 
-    def expect(self, mtype: str, cond=lambda m: True, timeout_s: float = 5.0):
+    def expect(self, mtype: str | tuple[str, ...], cond=lambda m: True, timeout_s: float = 5.0):
+        """The first message of type ``mtype`` (or one of them) for which ``cond`` holds: from the
+        inbox, else as they arrive (each new one looked at once: at 10x real time the telemetry is
+        ~1,500 datagrams/s, which a rescan of the inbox per datagram would fall behind and let the
+        socket drop); the others are kept in the inbox (its last 3,000)."""
+        types = mtype if isinstance(mtype, tuple) else (mtype,)
+        for i, m in enumerate(self.inbox):
+            if m.get_type() in types and cond(m):
+                del self.inbox[i]
+                return m
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
-            for i, m in enumerate(self.inbox):
-                if m.get_type() == mtype and cond(m):
-                    del self.inbox[i]
-                    return m
             try:
                 data, _ = self.sock.recvfrom(65535)
             except socket.timeout:
                 continue
             self.raw_in.append(data[:3])
             try:
-                self.inbox.extend(m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+                msgs = [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
             except mavlink.MAVError:
-                pass
+                continue
+            for k, m in enumerate(msgs):
+                if m.get_type() in types and cond(m):
+                    self.inbox.extend(msgs[k + 1:])
+                    return m
+                self.inbox.append(m)
+            if len(self.inbox) > 3000:          # the telemetry of the last ~2 s is enough to look back on
+                del self.inbox[:-3000]
         raise AssertionError(f"no {mtype} within {timeout_s} s (t_sim {self.t_sim:.2f} s; got {[m.get_type() for m in self.inbox][-12:]}, {len(self.raw_in)} datagrams)")
 
     def command(self, cmd: int, *p, timeout_s: float = 5.0):
@@ -182,6 +203,17 @@ class Gcs:
         p = tuple(p) + (0.0,) * (7 - len(p))
         for confirmation in range(round(timeout_s)):
             self.send(mavlink.MAVLink_command_long_message(1, 1, cmd, confirmation, *p))
+            try:
+                return self.expect("COMMAND_ACK", lambda m: m.command == cmd, 1.0)
+            except AssertionError:
+                continue
+        raise AssertionError(f"no COMMAND_ACK within {timeout_s} s (t_sim {self.t_sim:.2f} s)")
+
+    def command_int(self, cmd: int, frame: int, p1: float, p2: float, p3: float, p4: float, x: int, y: int,
+                    z: float, timeout_s: float = 5.0):
+        """COMMAND_INT, sent again while no ack comes within 1 s (as ``command``)."""
+        for _ in range(round(timeout_s)):
+            self.send(mavlink.MAVLink_command_int_message(1, 1, frame, cmd, 0, 0, p1, p2, p3, p4, x, y, z))
             try:
                 return self.expect("COMMAND_ACK", lambda m: m.command == cmd, 1.0)
             except AssertionError:
@@ -335,9 +367,15 @@ def test_parameter_list_is_complete_and_ints_are_bytewise_as_px4(gcs):
     gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 15.5, 9))
     assert gcs.expect("PARAM_VALUE", lambda m: m.param_id == "MIS_TAKEOFF_ALT").param_value == 15.5
     assert gcs.params["MIS_TAKEOFF_ALT"] == 15.5
-    gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"NAV_ACC_RAD", 1e6, 9))
+    # out of the documented range: set and echoed, as PX4 does (MAVSDK waits for the value it set),
+    # with a warning; not a number: PARAM_ERROR at once (no retries)
+    gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"NAV_ACC_RAD", 1000.0, 9))
     echo = gcs.expect("PARAM_VALUE", lambda m: m.param_id == "NAV_ACC_RAD")
-    assert echo.param_value == gcs.params["NAV_ACC_RAD"] != 1e6      # refused: the stored value echoed
+    assert echo.param_value == gcs.params["NAV_ACC_RAD"] == 1000.0
+    assert "outside" in gcs.expect("STATUSTEXT", lambda m: "NAV_ACC_RAD" in m.text).text
+    gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"NAV_ACC_RAD", math.nan, 9))
+    err = gcs.expect("PARAM_ERROR", lambda m: m.param_id == "NAV_ACC_RAD")
+    assert err.error == mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE and gcs.params["NAV_ACC_RAD"] == 1000.0
     gcs.send(mavlink.MAVLink_param_request_read_message(1, 1, b"NO_SUCH_PARAM", -1))
     assert gcs.expect("PARAM_ERROR").error == mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST
 

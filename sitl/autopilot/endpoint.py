@@ -20,22 +20,44 @@ One concern per class, as MAVSDK's server plugins:
   rejects the upload, named), download, clear, set current; MISSION_ITEM_REACHED;
 * :class:`ParamServer`: PARAM_REQUEST_LIST / _READ / PARAM_SET (PX4's byte-wise encoding of ints).
 
-Threads: a receiver thread parses and answers the parameter and mission protocols at once; commands
-that change the flight are queued and applied by the simulation thread at its next guidance step
-(every 40 ms of simulated time), which also sends the telemetry: what a ground station sees is in
-step with the simulation at any speed factor.  SI units and NED stop here: degE7, mm, cm/s, cdeg
-and PX4's mode numbers are this module's.
+Threads, and one owner for each piece of state they share (so that no table is changed while
+another thread iterates it):
+
+* the **receive thread** owns the protocol state of the peers: the mission upload in progress,
+  the parameter protocol, the peer table's entries (written through :class:`Link`'s lock);
+* the **simulation thread** owns everything the flight reads: the guidance, the telemetry stream
+  table (intervals, next send times, one-shot requests), the mission being flown and its progress,
+  the failure flags and the fault schedule.  It also sends the telemetry, on simulated time, so
+  that what a ground station sees is in step with the simulation at any speed factor;
+* the receive thread changes simulation-owned state only by **posting** a closure to
+  :attr:`Endpoint.inbox` (a bounded queue), which the simulation thread drains at its next
+  guidance step (every 40 ms of simulated time): every command (COMMAND_LONG/_INT, SET_MODE, a
+  stream rate, a message request) is executed there and acknowledged from there;
+* shared under a lock: :class:`Link` (the sockets' sends, the peer table, the counters), the
+  mission list handed from an upload to the flight (:class:`MissionServer`), the parameters
+  (:class:`~.params.ParamTable`), the bounded records in :class:`Records`.
+
+Peers: whoever sends a valid (and, with signing, signed) message is answered and gets the
+telemetry until it has been silent for ``peer_timeout_s`` (5 s, wall time; a ground station's
+heartbeat is 1 Hz); at most :data:`MAX_PEERS`, the longest silent dropped first.  Every record
+kept per peer or per request is bounded (``Records``, the inbox, the upload's item count).
+
+SI units and NED stop here: degE7, mm, cm/s, cdeg and PX4's mode numbers are this module's.
 """
 from __future__ import annotations
 
 import math
 import os
 import queue
+import select
 import socket
 import struct
 import threading
 import time
+import zlib
+from collections import deque
 from dataclasses import dataclass, field
+from typing import Callable
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -44,18 +66,27 @@ from vehicle_models.frames import quat_to_euler  # noqa: E402
 
 from ..sensors import flat_earth_geodetic  # noqa: E402
 from .guidance import FW, MC, TO_FW, TO_MC, NavState  # noqa: E402
-from .mission import Item, MissionRunner, check_item  # noqa: E402
+from .mission import Item, MissionRunner, check_item_result  # noqa: E402
 from .params import INT32, ParamTable  # noqa: E402
 
 API_BASE_PORT = 14540
 MAV_CMD_DO_FIGURE_EIGHT = 35    # MAVLink development.xml (PX4 takes it): not in pymavlink's common
 GCS_PORT = 14550
+GCS_LOCAL_BASE_PORT = 18570     # PX4 SITL's GCS link listens on 18570 + N and sends to 14550 (px4-rc.mavlink)
 COMP_ID = 1
+INT32_MAX = 2**31 - 1           # COMMAND_INT x / y "not set" (MAVLink)
+MAX_PEERS = 16                  # ground stations, APIs and scripts at once; more: the longest silent goes
+INBOX_MAX = 512                 # commands waiting for the simulation step
+MAX_MISSION_ITEMS = 1000        # an upload of more: MISSION_ACK NO_SPACE
+STATUSTEXT_CHUNKS_MAX = 20      # MAVLink 2 chunks of 50 characters: 1000 characters at most
 
 # PX4's custom mode (main << 16 | sub << 24), as MAVSDK decodes it (core/px4_custom_mode.hpp)
 PX4_MAIN_AUTO = 4
 PX4_SUB = {"READY": 1, "TAKEOFF": 2, "HOLD": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
 MODE_OF_SUB = {v: k for k, v in PX4_SUB.items()}
+MODE_OF_SUB.update({9: "LAND", 10: "TAKEOFF"})      # AUTO.PRECLAND, AUTO.VTOL_TAKEOFF: flown as LAND, TAKEOFF
+PX4_MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
+                  8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
 VTOL_STATE = {TO_FW: 1, TO_MC: 2, MC: 3, FW: 4}
 LANDED_STATE = {"ON_GROUND": 1, "IN_AIR": 2, "TAKEOFF": 3, "LANDING": 4}
 
@@ -66,10 +97,49 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
            | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+# what the endpoint handles, no more (MISSION_ITEM float items and SET_POSITION_TARGET_* it does not)
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+class MAVLink_protocol_version_message(mavlink.MAVLink_message):
+    """PROTOCOL_VERSION (#300, MAVLink's minimal.xml; QGC requests it at connect), which pymavlink's
+    generated ``common`` lacks: its wire layout and CRC extra (217) from the XML definition.
+    Registered in the dialect's ``mavlink_map`` so that a pymavlink peer decodes it too."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    ordered_fieldnames = fieldnames
+    fieldtypes = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: dict = {}
+    fieldenums_by_name: dict = {}
+    fieldunits_by_name: dict = {}
+    native_format = bytearray(b"<HHHBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 8, 8]
+    array_lengths = [0, 0, 0, 8, 8]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int, min_version: int, max_version: int, spec_version_hash, library_version_hash):
+        mavlink.MAVLink_message.__init__(self, self.id, self.msgname)
+        self._fieldnames = self.fieldnames
+        self._instance_field, self._instance_offset = None, -1
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash, self.library_version_hash = list(spec_version_hash), list(library_version_hash)
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.version, self.min_version, self.max_version,
+                                                                  *self.spec_version_hash, *self.library_version_hash),
+                          force_mavlink1=force_mavlink1)
+
+
+mavlink.mavlink_map.setdefault(MAVLink_protocol_version_message.id, MAVLink_protocol_version_message)
+MAVLINK_MSG_ID_PROTOCOL_VERSION = MAVLink_protocol_version_message.id
+
 
 class Geo:
     """NED about home <-> geodetic, on the PX4 bridge's tangent plane
@@ -103,15 +173,61 @@ def _finite(v: float, default: float = 0.0) -> float:
     return v if math.isfinite(v) else default
 
 
+class Records:
+    """Counters and the last few records (errors, stream-rate requests), bounded whatever the
+    traffic: the counts grow, the lists keep their last ``keep`` entries.  Thread-safe."""
+
+    def __init__(self, keep: int = 50):
+        self._lock = threading.Lock()
+        self.counts: dict[str, int] = {}
+        self.last: dict[str, deque] = {}
+        self.keep = keep
+
+    def add(self, key: str, n: int = 1) -> None:
+        with self._lock:
+            self.counts[key] = self.counts.get(key, 0) + n
+
+    def note(self, key: str, entry) -> None:
+        """Count ``key`` and keep ``entry`` among its last ``keep``."""
+        with self._lock:
+            self.counts[key] = self.counts.get(key, 0) + 1
+            self.last.setdefault(key, deque(maxlen=self.keep)).append(entry)
+
+    def get(self, key: str) -> int:
+        with self._lock:
+            return self.counts.get(key, 0)
+
+    def entries(self, key: str) -> list:
+        with self._lock:
+            return list(self.last.get(key, ()))
+
+
 class Link:
-    """The UDP socket, the MAVLink 2 codec and the peers (thread-safe sends)."""
+    """The UDP sockets, the MAVLink 2 codec and the peers (module docstring; sends and the peer
+    table under one lock).
+
+    ``sock``: the API link's socket (ephemeral port) sending to the API target(s) and ``extra``;
+    ``gcs_sock``: bound to PX4's GCS port 18570+N when given, sending to the GCS target (14550),
+    else the GCS target is sent to from ``sock``.  A peer is answered through the socket it spoke to.
+    """
 
     def __init__(self, system_id: int, targets: list[tuple[str, int]], bind_host: str = "127.0.0.1",
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, gcs_target: tuple[str, int] | None = None,
+                 gcs_bind: tuple[str, int] | None = None, peer_timeout_s: float = 5.0):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((bind_host, 0))
-        self.sock.settimeout(0.05)
         self.port = self.sock.getsockname()[1]
+        self.gcs_sock: socket.socket | None = None
+        self.gcs_port: int | None = None
+        self.gcs_error: str | None = None
+        if gcs_bind is not None:
+            gs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                gs.bind(gcs_bind)
+                self.gcs_sock, self.gcs_port = gs, gs.getsockname()[1]
+            except OSError as e:            # another vehicle (or PX4) has it: the API link still works
+                gs.close()
+                self.gcs_error = f"GCS port {gcs_bind[0]}:{gcs_bind[1]}: {e.strerror}"
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=COMP_ID)
         self.mav.robust_parsing = True
         if signing_key is not None:
@@ -119,29 +235,71 @@ class Link:
             self.mav.signing.link_id = 0
             self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
             self.mav.signing.sign_outgoing = True
-        self.targets = list(targets)
-        self.peers: set[tuple[str, int]] = set()
+        self.targets: list[tuple[tuple[str, int], socket.socket]] = [(t, self.sock) for t in targets]
+        if gcs_target is not None:
+            self.targets.append((gcs_target, self.gcs_sock or self.sock))
+        self._target_addrs = {t for t, _ in self.targets}
+        self.peer_timeout_s = peer_timeout_s
+        self.peers: dict[tuple[str, int], tuple[socket.socket, float]] = {}     # addr -> (socket, last heard)
         self.lock = threading.Lock()
         self.sent = 0
         self.received = 0
         self.bad = 0
+        self.peers_dropped = 0
+        self.send_errors = 0
+        self.last_send_error: str | None = None
+
+    @property
+    def sockets(self) -> list[socket.socket]:
+        return [self.sock] + ([self.gcs_sock] if self.gcs_sock is not None else [])
+
+    def heard(self, addr: tuple[str, int], sock: socket.socket) -> None:
+        """A valid message from ``addr``: it is a peer (again) from now."""
+        now = time.monotonic()
+        with self.lock:
+            self.peers[addr] = (sock, now)
+            if len(self.peers) > MAX_PEERS:
+                oldest = min(self.peers, key=lambda a: self.peers[a][1])
+                del self.peers[oldest]
+                self.peers_dropped += 1
+
+    def expire(self) -> None:
+        """Forget the peers silent for longer than ``peer_timeout_s``."""
+        t0 = time.monotonic() - self.peer_timeout_s
+        with self.lock:
+            for a in [a for a, (_, t) in self.peers.items() if t < t0]:
+                del self.peers[a]
+
+    def live_peers(self) -> list[tuple[str, int]]:
+        t0 = time.monotonic() - self.peer_timeout_s
+        with self.lock:
+            return sorted(a for a, (_, t) in self.peers.items() if t >= t0)
 
     def send(self, msg, to: tuple[str, int] | None = None) -> None:
+        """``msg`` to ``to``, or to every target and every live peer (packed, sequence number and
+        signature, and the destinations taken under the lock; the datagrams sent outside it)."""
         with self.lock:
             buf = msg.pack(self.mav)
-            dests = [to] if to is not None else list(dict.fromkeys(self.targets + sorted(self.peers)))
-            for d in dests:
-                try:
-                    self.sock.sendto(buf, d)
-                except OSError:
-                    pass            # nobody listening on that port (ICMP unreachable): fine
+            if to is not None:
+                dests = [(to, self.peers.get(to, (self.sock, 0.0))[0])]
+            else:
+                t0 = time.monotonic() - self.peer_timeout_s
+                dests = self.targets + [(a, s) for a, (s, t) in self.peers.items()
+                                        if t >= t0 and a not in self._target_addrs]
             self.sent += 1
+        for d, sock in dests:
+            try:
+                sock.sendto(buf, d)
+            except OSError as e:    # nobody listening on that port (ICMP unreachable), or closed: counted
+                self.send_errors += 1
+                self.last_send_error = f"{d[0]}:{d[1]}: {e.strerror or e}"
 
     def close(self) -> None:
-        try:
-            self.sock.close()
-        except OSError:
-            pass
+        for sock in self.sockets:
+            try:
+                sock.close()
+            except OSError:
+                pass
 
 
 # --- telemetry -------------------------------------------------------------------------------------------
@@ -157,20 +315,32 @@ DEFAULT_RATES_HZ = {
 
 
 class TelemetryServer:
-    """Streams on simulated time (``DEFAULT_RATES_HZ``, changed by SET_MESSAGE_INTERVAL)."""
+    """Streams on simulated time (``DEFAULT_RATES_HZ``, changed by SET_MESSAGE_INTERVAL).  The stream
+    table belongs to the simulation thread (module docstring): ``set_interval``, ``once`` and
+    ``tick`` run there only."""
 
     def __init__(self, ep: "Endpoint"):
         self.ep = ep
         self.interval_s = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
         self.next_t = {k: 0.0 for k in DEFAULT_RATES_HZ}
         self.once: set[int] = set()         # REQUEST_MESSAGE: sent at the next tick
-        self.builders = self._builders()    # message id -> the method that makes it
-        self.requests: list[tuple[float, int, float]] = []     # SET_MESSAGE_INTERVAL: (t s, id, us)
+        self.builders = self._builders()    # message id -> the method that makes it (never changed)
+        self._text_lock = threading.Lock()
+        self._text_id = 0                   # STATUSTEXT id of the last chunked text
+        self._v_prev: tuple[float, float, float, float] | None = None      # t, vn, ve, vd: ground truth's acceleration
+        self._acc_ned = (0.0, 0.0, 0.0)
 
-    def set_interval(self, msg_id: int, interval_us: float) -> bool:
+    def min_interval_s(self) -> float:
+        """The shortest interval a stream can have: telemetry goes out once per guidance step."""
+        return self.ep.tick_s
+
+    def set_interval(self, msg_id: int, interval_us: float) -> tuple[int, str | None]:
+        """SET_MESSAGE_INTERVAL (simulation thread): -1 off, 0 the default, > 0 that interval if it is
+        not shorter than one guidance step (faster is DENIED, said so: a rate it would not keep is
+        not ACCEPTED).  Returns (MAV_RESULT, why)."""
         if msg_id not in self.builders:
-            return False
-        self.requests.append((round(self.ep.t, 3), msg_id, interval_us))
+            return mavlink.MAV_RESULT_UNSUPPORTED, None
+        self.ep.records.note("message_interval_requests", (round(self.ep.t, 3), msg_id, interval_us))
         if interval_us == -1:
             self.interval_s.pop(msg_id, None)
         elif interval_us == 0:
@@ -179,10 +349,23 @@ class TelemetryServer:
                 self.interval_s[msg_id] = 1.0 / rate
             else:
                 self.interval_s.pop(msg_id, None)
+        elif interval_us > 0:
+            lo = self.min_interval_s()
+            if interval_us * 1e-6 < lo - 1e-9:
+                return mavlink.MAV_RESULT_DENIED, (f"Message {msg_id}: {1e6 / interval_us:g} Hz is faster than "
+                                                   f"the {1.0 / lo:g} Hz telemetry")
+            self.interval_s[msg_id] = interval_us * 1e-6
         else:
-            self.interval_s[msg_id] = max(interval_us * 1e-6, 0.004)
+            return mavlink.MAV_RESULT_DENIED, f"Message {msg_id}: interval {interval_us:g} us (-1, 0 or > 0)"
         self.next_t.setdefault(msg_id, 0.0)
-        return True
+        return mavlink.MAV_RESULT_ACCEPTED, None
+
+    def interval_us(self, msg_id: int) -> int:
+        """GET_MESSAGE_INTERVAL's answer: the interval, -1 not streamed, 0 not available (MAVLink)."""
+        if msg_id not in self.builders:
+            return 0
+        dt = self.interval_s.get(msg_id)
+        return -1 if dt is None else int(round(dt * 1e6))
 
     def _builders(self) -> dict:
         return {
@@ -197,12 +380,15 @@ class TelemetryServer:
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
             mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: self.mission_current,
             mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
+            MAVLINK_MSG_ID_PROTOCOL_VERSION: self.protocol_version,
+            mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: self.hil_state_quaternion,
         }
 
     def tick(self, t: float) -> None:
         b = self.builders
-        for mid in list(self.once):
-            self.once.discard(mid)
+        self._acceleration(t)
+        once, self.once = self.once, set()
+        for mid in once:
             self.ep.link.send(b[mid]())
         for mid, dt in self.interval_s.items():
             if t >= self.next_t.get(mid, 0.0):
@@ -252,9 +438,14 @@ class TelemetryServer:
                                                            float(x[9]), float(x[10]), float(x[11]), float(x[12]),
                                                            [0.0, 0.0, 0.0, 0.0])
 
+    def _down(self) -> float:
+        """Down from home's ground, as PX4's estimate: 0 on the ground where the vehicle rests (its
+        body origin may stand above the ground: a tailsitter's on its tail)."""
+        return float(self.ep.x[2]) + self.ep.src.guidance.h_rest
+
     def _geo(self):
         x = self.ep.x
-        return self.ep.geo.to_geo(float(x[0]), float(x[1]), float(x[2]))
+        return self.ep.geo.to_geo(float(x[0]), float(x[1]), self._down())
 
     def global_position(self):
         x, st = self.ep.x, self.ep.st
@@ -262,11 +453,13 @@ class TelemetryServer:
         hdg = int(round(math.degrees(st.yaw) * 100.0)) % 36000
         return mavlink.MAVLink_global_position_int_message(
             self._ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
-            int(round(-x[2] * 1000.0)), int(round(x[3] * 100)), int(round(x[4] * 100)), int(round(x[5] * 100)), hdg)
+            int(round(-self._down() * 1000.0)), int(round(x[3] * 100)), int(round(x[4] * 100)), int(round(x[5] * 100)),
+            hdg)
 
     def local_position(self):
         x = self.ep.x
-        return mavlink.MAVLink_local_position_ned_message(self._ms(), *(float(v) for v in x[0:6]))
+        return mavlink.MAVLink_local_position_ned_message(self._ms(), float(x[0]), float(x[1]), self._down(),
+                                                          float(x[3]), float(x[4]), float(x[5]))
 
     def vfr_hud(self):
         st, x = self.ep.st, self.ep.x
@@ -283,7 +476,8 @@ class TelemetryServer:
     def altitude(self):
         x = self.ep.x
         _, _, alt = self._geo()
-        return mavlink.MAVLink_altitude_message(self._ms() * 1000, alt, alt, float(-x[2]), float(-x[2]), alt, -1.0)
+        h = -self._down()
+        return mavlink.MAVLink_altitude_message(self._ms() * 1000, alt, alt, h, h, alt, -1.0)
 
     def gps_raw(self):
         x, st = self.ep.x, self.ep.st
@@ -303,9 +497,10 @@ class TelemetryServer:
                                                       int(self.ep.energy_hJ()), rem)
 
     def home_position(self):
-        g = self.ep.geo
-        return mavlink.MAVLink_home_position_message(int(round(g.lat0_deg * 1e7)), int(round(g.lon0_deg * 1e7)),
-                                                     int(round(g.alt0_m * 1000)), 0.0, 0.0, 0.0,
+        hn, he = self.ep.src.guidance.home_ne
+        lat, lon, alt = self.ep.geo.to_geo(hn, he, 0.0)
+        return mavlink.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                     int(round(alt * 1000)), hn, he, 0.0,
                                                      [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._ms() * 1000)
 
     def mission_current(self):
@@ -318,8 +513,52 @@ class TelemetryServer:
                                                          0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
                                                          1000 + self.ep.instance, [0] * 18)
 
+    def protocol_version(self):
+        """PROTOCOL_VERSION (QGC asks at connect): MAVLink 2 (200), 1 and 2 accepted."""
+        return MAVLink_protocol_version_message(200, 100, 200, [0] * 8, [0] * 8)
+
+    def _acceleration(self, t: float) -> None:
+        """The NED acceleration over the last guidance step (the ground truth's accelerometer)."""
+        x = self.ep.x
+        v = (t, float(x[3]), float(x[4]), float(x[5]))
+        p = self._v_prev
+        if p is not None and t > p[0]:
+            dt = t - p[0]
+            self._acc_ned = ((v[1] - p[1]) / dt, (v[2] - p[2]) / dt, (v[3] - p[3]) / dt)
+        self._v_prev = v
+
+    def hil_state_quaternion(self):
+        """HIL_STATE_QUATERNION: the true state, as PX4 streams it from its simulator (MAVSDK's
+        ground truth): attitude, rates, position (as GLOBAL_POSITION_INT's), velocity, airspeed,
+        and the specific force in body axes in mG."""
+        x, st = self.ep.x, self.ep.st
+        lat, lon, alt = self._geo()
+        w, qx, qy, qz = (float(v) for v in x[6:10])
+        an, ae, ad = self._acc_ned
+        fn, fe, fd = an, ae, ad - 9.80665               # specific force, NED
+        # body = R^T f, R the body-to-NED rotation of q
+        bx = (1 - 2 * (qy * qy + qz * qz)) * fn + 2 * (qx * qy + w * qz) * fe + 2 * (qx * qz - w * qy) * fd
+        by = 2 * (qx * qy - w * qz) * fn + (1 - 2 * (qx * qx + qz * qz)) * fe + 2 * (qy * qz + w * qx) * fd
+        bz = 2 * (qx * qz + w * qy) * fn + 2 * (qy * qz - w * qx) * fe + (1 - 2 * (qx * qx + qy * qy)) * fd
+        mg = [max(-32768, min(32767, int(round(f / 9.80665 * 1000.0)))) for f in (bx, by, bz)]
+        air = max(0, min(65535, int(round(_finite(st.airspeed) * 100.0))))
+        return mavlink.MAVLink_hil_state_quaternion_message(
+            self._ms() * 1000, [w, qx, qy, qz], float(x[10]), float(x[11]), float(x[12]),
+            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
+            *(max(-32768, min(32767, int(round(float(v) * 100.0)))) for v in x[3:6]), air, air, *mg)
+
     def statustext(self, severity: int, text: str) -> None:
-        self.ep.link.send(mavlink.MAVLink_statustext_message(severity, text[:50].encode()))
+        """STATUSTEXT; a text longer than 50 characters in MAVLink 2 chunks (one ``id``, ``chunk_seq``
+        0, 1, ...; the last chunk shorter than 50, an empty one if need be, ends it).  Any thread."""
+        data = text.encode()[:50 * STATUSTEXT_CHUNKS_MAX - 1]
+        if len(data) <= 50:
+            self.ep.link.send(mavlink.MAVLink_statustext_message(severity, data))
+            return
+        with self._text_lock:
+            self._text_id = self._text_id % 65535 + 1
+            tid = self._text_id
+        for k in range(len(data) // 50 + 1):
+            self.ep.link.send(mavlink.MAVLink_statustext_message(severity, data[50 * k:50 * k + 50], tid, k))
 
 
 # --- commands --------------------------------------------------------------------------------------------
@@ -335,117 +574,99 @@ class _Cmd:
 
 
 class CommandServer:
-    """COMMAND_LONG / COMMAND_INT (module docstring)."""
+    """COMMAND_LONG / COMMAND_INT and SET_MODE (module docstring): the receive thread checks the
+    target and posts a known command to the simulation thread, which executes and acknowledges it;
+    an unknown one is acked UNSUPPORTED at once."""
 
-    IMMEDIATE = {mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
-                 mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_INJECT_FAILURE}
-    FLIGHT = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_VTOL_TAKEOFF,
-              mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_VTOL_LAND, mavlink.MAV_CMD_DO_SET_MODE,
-              mavlink.MAV_CMD_DO_VTOL_TRANSITION, mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_DO_CHANGE_SPEED,
-              mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_MISSION_START, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
-              MAV_CMD_DO_FIGURE_EIGHT}
+    KNOWN = {mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+             mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+             mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION, mavlink.MAV_CMD_INJECT_FAILURE,
+             mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_VTOL_TAKEOFF,
+             mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_VTOL_LAND, mavlink.MAV_CMD_DO_SET_MODE,
+             mavlink.MAV_CMD_DO_VTOL_TRANSITION, mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_DO_CHANGE_SPEED,
+             mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_MISSION_START, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
+             mavlink.MAV_CMD_DO_ORBIT, mavlink.MAV_CMD_DO_SET_HOME, MAV_CMD_DO_FIGURE_EIGHT}
 
     def __init__(self, ep: "Endpoint"):
         self.ep = ep
-        self.queue: queue.Queue[_Cmd] = queue.Queue()
-        self.counts = {"commands": 0, "unsupported": 0, "denied": 0}
 
     def ack(self, c: _Cmd, result: int, why: str | None = None) -> None:
         if why:
             self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_CRITICAL if result != 0 else mavlink.MAV_SEVERITY_INFO,
                                          why)
         if result in (mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED):
-            self.counts["denied"] += 1
+            self.ep.records.add("denied")
         self.ep.link.send(mavlink.MAVLink_command_ack_message(c.command, result, 0, 0, c.src[0], c.src[1]))
 
     def receive(self, msg, addr) -> None:
-        """In the receiver thread."""
+        """Receive thread: COMMAND_LONG, COMMAND_INT, SET_MODE (as PX4: a DO_SET_MODE, acked so)."""
         t = msg.get_type()
-        if msg.target_system not in (0, self.ep.system_id) or msg.target_component not in (0, COMP_ID):
-            return
-        p = (msg.param1, msg.param2, msg.param3, msg.param4)
-        if t == "COMMAND_LONG":
-            c = _Cmd(msg.command, p + (msg.param5, msg.param6, msg.param7), None, msg.param5, msg.param6,
-                     msg.param7, (msg.get_srcSystem(), msg.get_srcComponent()))
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if t == "SET_MODE":
+            if msg.target_system != self.ep.system_id:
+                return
+            c = _Cmd(mavlink.MAV_CMD_DO_SET_MODE, (float(msg.base_mode), float((msg.custom_mode >> 16) & 0xFF),
+                                                    float((msg.custom_mode >> 24) & 0xFF), 0.0, 0.0, 0.0, 0.0),
+                     None, 0.0, 0.0, 0.0, src)
         else:
-            c = _Cmd(msg.command, p, msg.frame, msg.x, msg.y, msg.z, (msg.get_srcSystem(), msg.get_srcComponent()))
-        self.counts["commands"] += 1
-        if c.command in self.IMMEDIATE:
-            self.immediate(c)
-        elif c.command in self.FLIGHT:
-            self.queue.put(c)
-        else:
-            self.counts["unsupported"] += 1
+            if msg.target_system not in (0, self.ep.system_id) or msg.target_component not in (0, COMP_ID):
+                return
+            p = (msg.param1, msg.param2, msg.param3, msg.param4)
+            if t == "COMMAND_LONG":
+                c = _Cmd(msg.command, p + (msg.param5, msg.param6, msg.param7), None, msg.param5, msg.param6,
+                         msg.param7, src)
+            else:
+                c = _Cmd(msg.command, p, msg.frame, msg.x, msg.y, msg.z, src)
+        self.ep.records.add("commands")
+        if c.command not in self.KNOWN:
+            self.ep.records.add("unsupported")
             self.ack(c, mavlink.MAV_RESULT_UNSUPPORTED, f"Command {c.command} not supported")
+        elif not self.ep.post(lambda src_, st, c=c: self.run(src_, st, c)):
+            self.ack(c, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)       # the inbox is full: try again
 
-    def immediate(self, c: _Cmd) -> None:
-        tel = self.ep.telemetry
-        if c.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            ok = tel.set_interval(int(_finite(c.params[0])), _finite(c.params[1]))
-            self.ack(c, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_UNSUPPORTED)
-        elif c.command in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION if c.command != mavlink.MAV_CMD_REQUEST_MESSAGE \
-                else int(_finite(c.params[0], -1))
-            if mid in tel.builders:
-                self.ack(c, mavlink.MAV_RESULT_ACCEPTED)
-                tel.once.add(mid)
-            else:
-                self.ack(c, mavlink.MAV_RESULT_UNSUPPORTED)
-        elif c.command == mavlink.MAV_CMD_INJECT_FAILURE:
-            self.inject_failure(c)
-
-    def inject_failure(self, c: _Cmd) -> None:
-        if int(self.ep.params["SYS_FAILURE_EN"]) != 1:
-            self.ack(c, mavlink.MAV_RESULT_DENIED, "Failure injection disabled (SYS_FAILURE_EN 0)")
+    def run(self, src, st: NavState, c: _Cmd) -> None:
+        """Simulation thread: execute ``c`` and acknowledge it (a refusal with a STATUSTEXT saying why)."""
+        try:
+            out = self.execute(src, st, c)
+        except Exception as e:             # a command must never stop the simulation
+            self.ep.records.note("handler_errors", f"command {c.command}: {type(e).__name__}: {e}")
+            out = f"Command {c.command} failed: {type(e).__name__}: {e}"
+        if out == "#":                  # acknowledged by the command itself
             return
-        unit, ftype = int(_finite(c.params[0], -1)), int(_finite(c.params[1], -1))
-        if unit == mavlink.FAILURE_UNIT_SENSOR_AIRSPEED and ftype in (mavlink.FAILURE_TYPE_OK, mavlink.FAILURE_TYPE_OFF,
-                                                                      mavlink.FAILURE_TYPE_WRONG,
-                                                                      mavlink.FAILURE_TYPE_STUCK):
-            self.ep.failures["airspeed"] = ftype != mavlink.FAILURE_TYPE_OK
-            self.ack(c, mavlink.MAV_RESULT_ACCEPTED,
-                     "Airspeed sensor failure: invalid" if ftype else "Airspeed sensor restored")
-            return
-        sched = getattr(self.ep.src, "fault_schedule", None)
-        if unit in (mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_UNIT_SYSTEM_SERVO) and sched is not None:
-            motor = unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR
-            kinds = {mavlink.FAILURE_TYPE_OK: "ok", mavlink.FAILURE_TYPE_OFF: "off"} if motor else \
-                {mavlink.FAILURE_TYPE_OK: "ok", mavlink.FAILURE_TYPE_STUCK: "stuck"}
-            acts = [a.name for a in self.ep.src.vehicle.actuators if (a.unit == "rad/s") == motor]
-            inst = int(_finite(c.params[2], 0))
-            if ftype in kinds and 0 <= inst <= len(acts):
-                from ..disturbances.faults import Fault
-                # PX4's convention: instance 0 is every motor (servo), k the k-th
-                for name in (acts if inst == 0 else [acts[inst - 1]]):
-                    sched.inject(Fault(self.ep.t, "motor" if motor else "servo", kinds[ftype], name))
-                self.ack(c, mavlink.MAV_RESULT_ACCEPTED, f"{'Motor' if motor else 'Servo'} failure: "
-                         f"{'all' if inst == 0 else acts[inst - 1]} {kinds[ftype]}")
-                return
-        self.ack(c, mavlink.MAV_RESULT_UNSUPPORTED, f"Failure unit {unit} type {ftype} not supported")
+        if isinstance(out, tuple):
+            self.ack(c, *out)
+        elif out is None:
+            self.ack(c, mavlink.MAV_RESULT_ACCEPTED)
+        elif out.startswith("!"):
+            self.ack(c, mavlink.MAV_RESULT_UNSUPPORTED, out[1:])
+        else:
+            result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED if "not ready" in out else mavlink.MAV_RESULT_DENIED
+            self.ack(c, result, out)
 
-    def apply(self, src, st: NavState) -> None:
-        """In the simulation thread: the queued flight commands."""
-        while True:
-            try:
-                c = self.queue.get_nowait()
-            except queue.Empty:
-                return
-            try:
-                why = self.flight(src, st, c)
-            except Exception as e:             # a command must never stop the simulation
-                why = f"{type(e).__name__}: {e}"
-            if why is None:
-                self.ack(c, mavlink.MAV_RESULT_ACCEPTED)
-            elif why.startswith("!"):
-                self.ack(c, mavlink.MAV_RESULT_UNSUPPORTED, why[1:])
-            else:
-                result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED if "not ready" in why else mavlink.MAV_RESULT_DENIED
-                self.ack(c, result, why)
-
-    def flight(self, src, st: NavState, c: _Cmd) -> str | None:
+    def execute(self, src, st: NavState, c: _Cmd) -> str | tuple | None:
+        """None: accepted; a message: refused (``!``: unsupported); a tuple: (MAV_RESULT, message)."""
         g = src.guidance
+        tel = self.ep.telemetry
         p = c.params
         cmd = c.command
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return tel.set_interval(int(_finite(p[0], -1)), _finite(p[1], -2.0))
+        if cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = int(_finite(p[0], -1))
+            self.ack(c, mavlink.MAV_RESULT_ACCEPTED)     # then the answer, as PX4
+            self.ep.link.send(mavlink.MAVLink_message_interval_message(max(0, min(65535, mid)), tel.interval_us(mid)))
+            return "#"
+        if cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                   mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION):
+            mid = {mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                   mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: MAVLINK_MSG_ID_PROTOCOL_VERSION}.get(
+                cmd, int(_finite(p[0], -1)))
+            if mid not in tel.builders:
+                return mavlink.MAV_RESULT_UNSUPPORTED, None
+            tel.once.add(mid)                   # sent at this step's tick, after the ack
+            return None
+        if cmd == mavlink.MAV_CMD_INJECT_FAILURE:
+            return self.inject_failure(c)
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
                 return g.arm(st)
@@ -468,14 +689,17 @@ class CommandServer:
         if cmd == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
             return self.ep.missions.set_current(int(_finite(p[0], -1)))
         if cmd == mavlink.MAV_CMD_DO_VTOL_TRANSITION:
-            to = int(_finite(p[0], -1))
-            if to not in (3, 4):
+            if p[0] not in (3.0, 4.0):
                 return f"Transition denied: state {p[0]} is neither 3 (MC) nor 4 (FW)"
-            return g.transition(st, FW if to == 4 else MC)
+            return g.transition(st, FW if p[0] == 4.0 else MC)
         if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
             return g.change_speed(int(_finite(p[0], 1)), _finite(p[1], -1.0))
         if cmd == mavlink.MAV_CMD_DO_REPOSITION:
             return self.reposition(g, st, c)
+        if cmd == mavlink.MAV_CMD_DO_ORBIT:
+            return self.orbit(g, st, c)
+        if cmd == mavlink.MAV_CMD_DO_SET_HOME:
+            return self.set_home(g, st, c)
         if cmd == MAV_CMD_DO_FIGURE_EIGHT:
             n, e, h = self._position(g, c)
             if n is None:
@@ -483,10 +707,42 @@ class CommandServer:
             return g.figure_eight(st, n, e, h, p[0], p[1], p[3])
         return f"!Command {cmd} not supported"
 
+    def inject_failure(self, c: _Cmd) -> str | tuple | None:
+        if int(self.ep.params["SYS_FAILURE_EN"]) != 1:
+            return "Failure injection disabled (SYS_FAILURE_EN 0)"
+        unit, ftype = int(_finite(c.params[0], -1)), int(_finite(c.params[1], -1))
+        if unit == mavlink.FAILURE_UNIT_SENSOR_AIRSPEED and ftype in (mavlink.FAILURE_TYPE_OK, mavlink.FAILURE_TYPE_OFF,
+                                                                      mavlink.FAILURE_TYPE_WRONG,
+                                                                      mavlink.FAILURE_TYPE_STUCK):
+            self.ep.failures["airspeed"] = ftype != mavlink.FAILURE_TYPE_OK
+            return (mavlink.MAV_RESULT_ACCEPTED,
+                    "Airspeed sensor failure: invalid" if ftype else "Airspeed sensor restored")
+        sched = getattr(self.ep.src, "fault_schedule", None)
+        if unit in (mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_UNIT_SYSTEM_SERVO) and sched is not None:
+            motor = unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR
+            kinds = {mavlink.FAILURE_TYPE_OK: "ok", mavlink.FAILURE_TYPE_OFF: "off"} if motor else \
+                {mavlink.FAILURE_TYPE_OK: "ok", mavlink.FAILURE_TYPE_STUCK: "stuck"}
+            acts = [a.name for a in self.ep.src.vehicle.actuators if (a.unit == "rad/s") == motor]
+            inst = int(_finite(c.params[2], 0))
+            if ftype in kinds and 0 <= inst <= len(acts):
+                from ..disturbances.faults import Fault
+                # PX4's convention: instance 0 is every motor (servo), k the k-th
+                for name in (acts if inst == 0 else [acts[inst - 1]]):
+                    sched.inject(Fault(self.ep.t, "motor" if motor else "servo", kinds[ftype], name))
+                return (mavlink.MAV_RESULT_ACCEPTED, f"{'Motor' if motor else 'Servo'} failure: "
+                        f"{'all' if inst == 0 else acts[inst - 1]} {kinds[ftype]}")
+        return f"!Failure unit {unit} type {ftype} not supported"
+
     def set_mode(self, g, st: NavState, p) -> str | None:
+        """DO_SET_MODE (and SET_MODE): PX4's custom modes, main mode param2, sub mode param3; the
+        AUTO modes are flown (PRECLAND as LAND, VTOL_TAKEOFF as TAKEOFF), the manual and offboard
+        ones are refused, named."""
         main, sub = int(_finite(p[1], -1)), int(_finite(p[2], -1))
-        if not int(_finite(p[0])) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main != PX4_MAIN_AUTO:
-            return f"Mode change denied: only PX4's AUTO modes (main mode 4), got {main}/{sub}"
+        if not int(_finite(p[0])) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return f"Mode change denied: base mode {int(_finite(p[0]))} without a custom (PX4) mode"
+        if main != PX4_MAIN_AUTO:
+            return (f"Mode change denied: {PX4_MAIN_NAMES.get(main, f'main mode {main}')} is not flown by the "
+                    f"built-in autopilot (AUTO modes only)")
         mode = MODE_OF_SUB.get(sub)
         if mode is None or mode == "READY":
             return f"Mode change denied: AUTO sub mode {sub} not supported"
@@ -498,33 +754,67 @@ class CommandServer:
             return g.rtl(st)
         if mode == "LAND":
             return g.land(st)
-        if mode == "TAKEOFF":
-            return g.takeoff(st)
-        return None
+        return g.takeoff(st)
 
     def _position(self, g, c: _Cmd) -> tuple[float | None, float | None, float | None]:
-        """A command's position: (north, east) m from home and height above home (None: keep)."""
+        """A command's position: (north, east) m from home and height (the guidance's) to go to;
+        None where not set: NaN, or INT32_MAX in COMMAND_INT (MAVLink), or lat = lon = 0."""
         if c.frame is None:
             lat, lon, alt, frame = c.x, c.y, c.z, mavlink.MAV_FRAME_GLOBAL
         else:
-            lat, lon, alt, frame = c.x * 1e-7, c.y * 1e-7, c.z, c.frame
-        if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0 and lon == 0):
-            return None, None, None
-        n, e = self.ep.geo.to_ned(lat, lon)
+            unset = c.x == INT32_MAX or c.y == INT32_MAX
+            lat, lon, alt, frame = (math.nan if unset else c.x * 1e-7), (math.nan if unset else c.y * 1e-7), c.z, c.frame
         if not math.isfinite(alt):
             h = None
         elif frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
             h = g.h_rest + alt
         else:
-            h = alt - self.ep.geo.alt0_m
+            h = alt - self.ep.geo.alt0_m + g.h_rest     # AMSL: home's ground is alt0 (telemetry's too)
+        if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0 and lon == 0) \
+                or not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            return None, None, h
+        n, e = self.ep.geo.to_ned(lat, lon)
         return n, e, h
 
     def reposition(self, g, st: NavState, c: _Cmd) -> str | None:
+        """DO_REPOSITION as PX4: a position and/or an altitude; neither (QGC's Pause): hold here;
+        an altitude only (QGC's Change Altitude): here, at that altitude."""
         n, e, h = self._position(g, c)
         if n is None:
-            return "Reposition denied: no position"
+            if h is None:
+                if not g.armed or g.landed == "ON_GROUND":
+                    return "Reposition denied: not flying"
+                return g.set_mode_hold(st)
+            return g.change_altitude(st, h)
         speed = c.params[0] if math.isfinite(c.params[0]) and c.params[0] > 0 else None
         return g.reposition(st, n, e, h, speed)
+
+    def orbit(self, g, st: NavState, c: _Cmd) -> str | None:
+        """DO_ORBIT (MAVSDK ``do_orbit``): radius p1 (NaN: ``NAV_LOITER_RAD`` wing-borne, 10 m in
+        hover), speed p2 (NaN: 2 m/s), yaw behaviour p3 (the vehicle's own), p4 the angle in rad (0 or
+        NaN: for ever), the centre (unset: here), the altitude (NaN: this one)."""
+        p = c.params
+        n, e, h = self._position(g, c)
+        fw = g.vtol in (FW, TO_FW)
+        radius = p[0] if math.isfinite(p[0]) and p[0] != 0 else (g.params["NAV_LOITER_RAD"] if fw else 10.0)
+        speed = p[1] if math.isfinite(p[1]) and p[1] > 0 else 2.0
+        angle = p[3] if math.isfinite(p[3]) and p[3] > 0 else None
+        if n is None:
+            n, e = st.n, st.e
+        return g.orbit(st, n, e, st.h if h is None else h, radius, speed, angle)
+
+    def set_home(self, g, st: NavState, c: _Cmd) -> str | None:
+        """DO_SET_HOME: p1 = 1 here, else the given position: the point a return flies to and
+        HOME_POSITION reports (horizontally; relative altitudes stay those of the ground it rests on)."""
+        if c.params[0] == 1.0:
+            g.home_ne = (st.n, st.e)
+        else:
+            n, e, _ = self._position(g, c)
+            if n is None:
+                return "Set home denied: no position"
+            g.home_ne = (n, e)
+        self.ep.telemetry.once.add(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        return None
 
 
 # --- missions --------------------------------------------------------------------------------------------
@@ -543,8 +833,8 @@ class MissionServer:
         self.pending: MissionRunner | None | bool = False      # False: nothing to hand over
         self.upload: dict | None = None
         self.pending_current: int | None = None
+        self.current_seq = 0                # the runner's current item, published for downloads (under the lock)
         self.reached_sent = 0
-        self.counts = {"uploads": 0, "rejected": 0, "downloads": 0}
 
     def progress(self) -> tuple[int, int, int]:
         r = self.runner
@@ -577,6 +867,12 @@ class MissionServer:
             if msg.count == 0:
                 self._install([], src)
                 return
+            if msg.count > MAX_MISSION_ITEMS:           # PX4: more than its storage holds
+                self.upload = None
+                self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Mission of {msg.count} items: "
+                                             f"at most {MAX_MISSION_ITEMS}")
+                self._ack(src, mavlink.MAV_MISSION_NO_SPACE)
+                return
             self.upload = {"count": msg.count, "items": {}, "next": 0, "src": src,
                            "t": time.monotonic(), "tries": 0}
             self._request(0)
@@ -585,8 +881,14 @@ class MissionServer:
             if msg.seq != up["next"]:
                 self._request(up["next"])           # out of order or repeated: ask again for the one needed
                 return
-            up["items"][msg.seq] = Item(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
-                                        msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z, mtype)
+            it = Item(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
+                      msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z, mtype)
+            why = check_item_result(it)
+            if why is not None:             # refused at once, named (PX4 too): the old mission stays
+                self.upload = None
+                self._reject(up["src"], *why)
+                return
+            up["items"][msg.seq] = it
             up["next"] += 1
             up["t"], up["tries"] = time.monotonic(), 0
             if up["next"] == up["count"]:
@@ -600,33 +902,34 @@ class MissionServer:
             if mtype != 0:
                 self.ep.link.send(mavlink.MAVLink_mission_count_message(src[0], src[1], 0, mtype))
                 return
-            self.counts["downloads"] += 1
+            self.ep.records.add("downloads")
             with self.lock:
                 n = len(self.items)
             self.ep.link.send(mavlink.MAVLink_mission_count_message(src[0], src[1], n, 0))
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             with self.lock:
-                items = list(self.items)
+                items, current = self.items, self.current_seq
             if not 0 <= msg.seq < len(items):
                 self._ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
                 return
             it = items[msg.seq]
-            cur = 1 if self.runner is not None and it.seq == self.runner.current else 0
+            cur = 1 if it.seq == current else 0
             self.ep.link.send(mavlink.MAVLink_mission_item_int_message(
                 src[0], src[1], it.seq, it.frame, it.command, cur, it.autocontinue, it.param1, it.param2,
                 it.param3, it.param4, it.x, it.y, it.z, 0))
         elif t == "MISSION_ACK":
             pass                                    # the end of a download
         elif t == "MISSION_CLEAR_ALL":
-            if mtype != 0:
+            if mtype not in (0, mavlink.MAV_MISSION_TYPE_ALL):     # no fence or rally points are kept
                 self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mtype)
                 return
-            self._install([], src)
+            self.upload = None
+            self._install([], src, mtype)
         elif t == "MISSION_SET_CURRENT":
             why = self.set_current(msg.seq)
             if why is not None:
                 self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, why)
-            self.ep.telemetry.once.add(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT)
+            self.ep.post(lambda src_, st: self.ep.telemetry.once.add(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT))
 
     def _request(self, seq: int) -> None:
         up = self.upload
@@ -648,20 +951,23 @@ class MissionServer:
                 return
             self._request(up["next"])
 
-    def _install(self, items: list[Item], src) -> None:
+    def _reject(self, src, result: int, why: str) -> None:
+        self.ep.records.add("rejected")
+        self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_CRITICAL, why)
+        self._ack(src, result)
+
+    def _install(self, items: list[Item], src, mission_type: int = 0) -> None:
         for it in items:
-            why = check_item(it)
+            why = check_item_result(it)
             if why is not None:
-                self.counts["rejected"] += 1
-                self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_CRITICAL, why)
-                self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED)
+                self._reject(src, *why)
                 return
         runner = MissionRunner(items, self.ep.geo.to_ned, self.ep.geo.alt0_m) if items else None
         with self.lock:
             self.items = items
             self.pending = runner if runner is not None else None
-        self.counts["uploads"] += 1
-        self._ack(src, mavlink.MAV_MISSION_ACCEPTED)
+        self.ep.records.add("uploads")
+        self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mission_type)
 
     def set_current(self, seq: int) -> str | None:
         with self.lock:
@@ -695,6 +1001,9 @@ class MissionServer:
         r = self.runner
         if r is None:
             return
+        if r.current != self.current_seq:
+            with self.lock:
+                self.current_seq = r.current
         while self.reached_sent < len(r.reached):
             self.ep.link.send(mavlink.MAVLink_mission_item_reached_message(r.reached[self.reached_sent]))
             self.reached_sent += 1
@@ -703,11 +1012,14 @@ class MissionServer:
 
 # --- parameters ------------------------------------------------------------------------------------------
 class ParamServer:
-    """PARAM_REQUEST_LIST / _READ, PARAM_SET: REAL32 as floats, INT32 byte-wise in the float (PX4)."""
+    """PARAM_REQUEST_LIST / _READ, PARAM_SET: REAL32 as floats, INT32 byte-wise in the float (PX4).
+    Requests to component 0 (all) or 1 only; ``_HASH_CHECK`` read as PX4 answers it."""
+
+    HASH_PARAM = "_HASH_CHECK"
 
     def __init__(self, ep: "Endpoint"):
         self.ep = ep
-        self.counts = {"reads": 0, "sets": 0, "lists": 0, "refused": 0}
+        self.counts = {"reads": 0, "sets": 0, "lists": 0, "refused": 0}     # the receive thread's own
 
     def _value(self, name: str):
         params: ParamTable = self.ep.params
@@ -719,10 +1031,28 @@ class ParamServer:
             wire = v
         return mavlink.MAVLink_param_value_message(name.encode(), wire, kind, len(params), params.index(name))
 
+    def _hash(self):
+        """PARAM_VALUE ``_HASH_CHECK``: UINT32 in the float's bytes, index -1 (PX4's mavlink_parameters:
+        65535 in the uint16 field)."""
+        params: ParamTable = self.ep.params
+        wire = struct.unpack("<f", struct.pack("<I", params.hash_check()))[0]
+        return mavlink.MAVLink_param_value_message(self.HASH_PARAM.encode(), wire, mavlink.MAV_PARAM_TYPE_UINT32,
+                                                   len(params), 65535)
+
+    def _error(self, msg, name: str, code: int) -> None:
+        self.counts["refused"] += 1
+        self.ep.link.send(mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                               name.encode(), -1, code))
+
+    @staticmethod
+    def _name(msg) -> str:
+        pid = msg.param_id
+        return (pid if isinstance(pid, str) else pid.decode(errors="replace")).rstrip("\x00")
+
     def receive(self, msg, addr) -> None:
         t = msg.get_type()
-        if msg.target_system not in (0, self.ep.system_id):
-            return
+        if msg.target_system not in (0, self.ep.system_id) or msg.target_component not in (0, COMP_ID):
+            return                  # another component's parameters (a camera, a gimbal): not ours to answer
         params: ParamTable = self.ep.params
         if t == "PARAM_REQUEST_LIST":
             self.counts["lists"] += 1
@@ -732,39 +1062,39 @@ class ParamServer:
                     time.sleep(0.002)         # a burst a GCS's socket buffer takes
         elif t == "PARAM_REQUEST_READ":
             self.counts["reads"] += 1
-            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode().rstrip("\x00")
+            name = self._name(msg)
             if msg.param_index >= 0:
                 if msg.param_index < len(params):
                     self.ep.link.send(self._value(params.names[msg.param_index]))
                 return
-            if params.get(name) is not None:
+            if name == self.HASH_PARAM:
+                self.ep.link.send(self._hash())
+            elif params.get(name) is not None:
                 self.ep.link.send(self._value(name))
             else:
-                self.counts["refused"] += 1
-                self.ep.link.send(mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                                       name.encode(), -1,
-                                                                       mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+                self._error(msg, name, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
         elif t == "PARAM_SET":
             self.counts["sets"] += 1
-            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode().rstrip("\x00")
+            name = self._name(msg)
             if params.get(name) is None:        # PARAM_ERROR: MAVSDK fails the set at once (no 3 s of retries)
-                self.counts["refused"] += 1
                 self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, f"Parameter {name} unknown")
-                self.ep.link.send(mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                                       name.encode(), -1,
-                                                                       mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+                self._error(msg, name, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
                 return
             if params.kind(name) == INT32:
                 value = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
             else:
                 value = msg.param_value
-            why = params.set(name, value)
+            # PX4 sets a value outside the documented range (its ranges are the ground station's
+            # metadata) and answers with it; a value that is not a number it cannot store is refused
+            why = params.set(name, value, enforce_range=False)
             if why is not None:
-                self.counts["refused"] += 1
                 self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, why)
-            else:
-                params.user_set.add(name)
-            self.ep.link.send(self._value(name))      # the stored value (unchanged when refused)
+                self._error(msg, name, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
+                return
+            params.user_set.add(name)
+            if not params.in_range(name, params[name]):
+                self.ep.telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, params.range_text(name, params[name]))
+            self.ep.link.send(self._value(name))      # the value now set
 
 
 # --- the endpoint ----------------------------------------------------------------------------------------
@@ -775,12 +1105,14 @@ class EndpointConfig:
     extra: list[tuple[str, int]] = field(default_factory=list)
     bind_host: str = "127.0.0.1"
     api_port: int | None = None             # default 14540 + instance
-    gcs_port: int | None = GCS_PORT
+    gcs_port: int | None = GCS_PORT         # where the GCS link sends (QGC listens on 14550)
+    gcs_local_port: int | None = -1         # the GCS link's own port; -1: PX4's 18570 + instance; None: none
     signing_key: bytes | None = None
+    peer_timeout_s: float = 5.0             # a peer silent this long (wall time) gets no more telemetry
 
 
 class Endpoint:
-    """The vehicle on MAVLink (module docstring). ``start`` opens the socket and the receiver thread."""
+    """The vehicle on MAVLink (module docstring). ``start`` opens the sockets and the receive thread."""
 
     def __init__(self, cfg: EndpointConfig, params: ParamTable):
         self.cfg = cfg
@@ -789,6 +1121,8 @@ class Endpoint:
         self.system_id = cfg.instance + 1
         self.geo = Geo(*cfg.home)
         self.failures: dict[str, bool] = {}
+        self.records = Records()
+        self.inbox: queue.Queue[Callable] = queue.Queue(maxsize=INBOX_MAX)
         self.telemetry = TelemetryServer(self)
         self.commands = CommandServer(self)
         self.missions = MissionServer(self)
@@ -798,23 +1132,45 @@ class Endpoint:
         self.x = None
         self.st: NavState | None = None
         self.t = 0.0
+        self.tick_s = 0.04                  # the guidance step: the telemetry's shortest interval
         self._stop = threading.Event()
         self.thread: threading.Thread | None = None
         self.events_sent = 0
-        self.errors: list[str] = []
+        self._handlers = self._handler_table()
 
     def targets(self) -> list[tuple[str, int]]:
-        out = [("127.0.0.1", self.cfg.api_port or API_BASE_PORT + self.instance)]
-        if self.cfg.gcs_port:
-            out.append(("127.0.0.1", self.cfg.gcs_port))
-        return out + list(self.cfg.extra)
+        return self._api_targets() + ([("127.0.0.1", self.cfg.gcs_port)] if self.cfg.gcs_port else [])
+
+    def _api_targets(self) -> list[tuple[str, int]]:
+        return [("127.0.0.1", self.cfg.api_port or API_BASE_PORT + self.instance)] + list(self.cfg.extra)
+
+    def gcs_bind(self) -> tuple[str, int] | None:
+        port = self.cfg.gcs_local_port
+        if port is None:
+            return None
+        return self.cfg.bind_host, GCS_LOCAL_BASE_PORT + self.instance if port == -1 else port
 
     def start(self, src, x) -> None:
         self.src, self.x = src, x
         self.st = src.nav
-        self.link = Link(self.system_id, self.targets(), self.cfg.bind_host, self.cfg.signing_key)
+        guidance = getattr(src, "guidance", None)
+        if guidance is not None:
+            self.tick_s = guidance.period_s
+        self.link = Link(self.system_id, self._api_targets(), self.cfg.bind_host, self.cfg.signing_key,
+                         ("127.0.0.1", self.cfg.gcs_port) if self.cfg.gcs_port else None, self.gcs_bind(),
+                         self.cfg.peer_timeout_s)
         self.thread = threading.Thread(target=self._receive, name="mavlink-endpoint", daemon=True)
         self.thread.start()
+
+    def post(self, fn: Callable) -> bool:
+        """Receive thread: run ``fn(src, st)`` in the simulation thread at its next guidance step;
+        False when the inbox is full (the request is refused, not queued without bound)."""
+        try:
+            self.inbox.put_nowait(fn)
+            return True
+        except queue.Full:
+            self.records.add("inbox_full")
+            return False
 
     def battery_now(self) -> tuple[float, float, float, int]:
         """Volts, amperes, mAh used, percent remaining."""
@@ -829,57 +1185,85 @@ class Endpoint:
         from vehicle_models import state as S
         return float(self.x[S.I_ENERGY]) / 100.0
 
-    def _receive(self) -> None:
-        link = self.link
-        handlers = {"COMMAND_LONG": self.commands.receive, "COMMAND_INT": self.commands.receive}
+    def _handler_table(self) -> dict:
+        handlers = {"COMMAND_LONG": self.commands.receive, "COMMAND_INT": self.commands.receive,
+                    "SET_MODE": self.commands.receive}
         for t in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                   "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT"):
             handlers[t] = self.missions.receive
         for t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             handlers[t] = self.param_server.receive
+        return handlers
+
+    def _receive(self) -> None:
+        link = self.link
+        socks = link.sockets
+        last_expiry = time.monotonic()
         while not self._stop.is_set():
             try:
-                data, addr = link.sock.recvfrom(65535)
-            except socket.timeout:
-                self.missions.poll()
-                continue
-            except OSError:
-                return
-            link.peers.add(addr)
-            mav = link.mav
-            if len(mav.buf) > mav.buf_index:    # a datagram is whole: what a truncated one left is dropped
-                link.bad += 1
-            mav.buf, mav.buf_index = bytearray(), 0
-            mav.expected_length, mav.have_prefix_error = mavlink.HEADER_LEN_V1 + 2, False
-            try:
-                msgs = mav.parse_buffer(data) or []
-            except Exception:           # a malformed packet: counted, never fatal
-                link.bad += 1
-                continue
-            for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    link.bad += 1
-                    continue
-                link.received += 1
-                h = handlers.get(m.get_type())
-                if h is None:
-                    if m.get_type() == "PING" and m.target_system == 0:
-                        link.send(mavlink.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(),
-                                                               m.get_srcComponent()), to=addr)
-                    continue
+                ready, _, _ = select.select(socks, [], [], 0.05)
+            except (OSError, ValueError):
+                return              # closed
+            for sock in ready:
                 try:
-                    h(m, addr)
-                except Exception as e:      # a handler's bug must not stop the endpoint: kept for stats
-                    link.bad += 1
-                    self.errors.append(f"{m.get_type()}: {type(e).__name__}: {e}")
+                    data, addr = sock.recvfrom(65535)
+                except OSError:
+                    continue
+                self.datagram(data, addr, sock)
             self.missions.poll()
+            if time.monotonic() - last_expiry > 0.5:
+                link.expire()
+                last_expiry = time.monotonic()
+
+    def datagram(self, data: bytes, addr: tuple[str, int], sock: socket.socket | None = None) -> None:
+        """Receive thread: one datagram from ``addr`` (a whole number of MAVLink frames): parsed,
+        its sender a peer if any message in it is valid (and signed, with signing), each message
+        answered.  Never raises."""
+        link = self.link
+        mav = link.mav
+        if len(mav.buf) > mav.buf_index:    # a datagram is whole: what a truncated one left is dropped
+            link.bad += 1
+        mav.buf, mav.buf_index = bytearray(), 0
+        mav.expected_length, mav.have_prefix_error = mavlink.HEADER_LEN_V1 + 2, False
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception:           # a malformed packet: counted, never fatal
+            link.bad += 1
+            return
+        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        link.bad += len(msgs) - len(good)
+        if not good:
+            return                  # nothing valid (or nothing signed): not a peer, not answered
+        link.heard(addr, sock or link.sock)
+        for m in good:
+            link.received += 1
+            h = self._handlers.get(m.get_type())
+            if h is None:
+                if m.get_type() == "PING" and m.target_system == 0:
+                    link.send(mavlink.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(),
+                                                           m.get_srcComponent()), to=addr)
+                continue
+            try:
+                h(m, addr)
+            except Exception as e:      # a handler's bug must not stop the endpoint: counted, the last kept
+                link.bad += 1
+                self.records.note("handler_errors", f"{m.get_type()}: {type(e).__name__}: {e}")
 
     # --- simulation thread ---
     def apply_commands(self, src, st: NavState) -> None:
+        """The inbox, drained (what was posted before this step; a closure's error is kept, never raised)."""
         self.st = st
         self.t = st.t
         self.missions.apply(src.guidance, st)
-        self.commands.apply(src, st)
+        for _ in range(self.inbox.qsize()):
+            try:
+                fn = self.inbox.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                fn(src, st)
+            except Exception as e:
+                self.records.note("handler_errors", f"posted: {type(e).__name__}: {e}")
 
     def tick(self, src, t: float, x, st: NavState) -> None:
         self.t, self.x, self.st = t, x, st
@@ -900,9 +1284,20 @@ class Endpoint:
 
     def stats(self) -> dict:
         link = self.link
-        return {"system_id": self.system_id, "port": link.port if link else None,
-                "targets": [f"{h}:{p}" for h, p in self.targets()],
-                "sent": link.sent if link else 0, "received": link.received if link else 0,
-                "bad_packets": link.bad if link else 0, "handler_errors": self.errors[:10],
-                "message_interval_requests": self.telemetry.requests[:50], **self.commands.counts, **self.missions.counts,
-                **{f"param_{k}": v for k, v in self.param_server.counts.items()}}
+        r = self.records
+        out = {"system_id": self.system_id, "port": link.port if link else None,
+               "gcs_port": link.gcs_port if link else None,
+               "gcs_port_error": link.gcs_error if link else None,
+               "targets": [f"{h}:{p}" for h, p in self.targets()],
+               "sent": link.sent if link else 0, "received": link.received if link else 0,
+               "bad_packets": link.bad if link else 0, "peers": len(link.live_peers()) if link else 0,
+               "peers_dropped": link.peers_dropped if link else 0,
+               "send_errors": link.send_errors if link else 0, "last_send_error": link.last_send_error if link else None,
+               "handler_errors": r.entries("handler_errors")[-10:], "handler_error_count": r.get("handler_errors"),
+               "message_interval_requests": r.entries("message_interval_requests"),
+               "message_interval_request_count": r.get("message_interval_requests"),
+               "inbox_full": r.get("inbox_full")}
+        for k in ("commands", "unsupported", "denied", "uploads", "rejected", "downloads"):
+            out[k] = r.get(k)
+        out.update({f"param_{k}": v for k, v in self.param_server.counts.items()})
+        return out

@@ -686,6 +686,29 @@ class Guidance:
             self.tasks = [Goto(n, e, a, speed_m_s=speed, acc_m=1.0), Loiter(n, e, a)]
         return None
 
+    def change_altitude(self, st: NavState, alt: float) -> str | None:
+        """Keep the position, go to ``alt`` (DO_REPOSITION with no position: QGC's Change Altitude)."""
+        if not self.armed or self.landed == ON_GROUND:
+            return "Reposition denied: not flying"
+        if self.vtol in (MC, TO_MC):
+            return self.reposition(st, st.n, st.e, alt, None)
+        self.set_mode_hold(st)
+        self.alt_hold = alt             # the loiter ahead that HoldHere starts is flown at it
+        return None
+
+    def orbit(self, st: NavState, cn: float, ce: float, alt: float, radius: float, speed: float,
+              angle_rad: float | None) -> str | None:
+        """MAV_CMD_DO_ORBIT (:class:`Orbit`); the mode is HOLD (PX4 has an orbit mode: POSCTL/ORBIT)."""
+        if not self.armed or self.landed == ON_GROUND:
+            return "Orbit denied: not flying"
+        if not (math.isfinite(radius) and 1.0 <= abs(radius) <= 10000.0):
+            return f"Orbit denied: radius {radius:g} m (1..10000 m)"
+        self.mission_pause()
+        self.mode = "HOLD"
+        self.alt_hold = alt
+        self.tasks = [Orbit(cn, ce, radius, speed, alt, angle_rad)]
+        return None
+
     def figure_eight(self, st: NavState, cn: float, ce: float, alt: float | None, major: float, minor: float,
                      orientation: float) -> str | None:
         if not self.armed or self.landed == ON_GROUND:
@@ -703,8 +726,12 @@ class Guidance:
         return None
 
     def change_speed(self, kind: int, speed: float) -> str | None:
+        """DO_CHANGE_SPEED: ``speed`` -1 leaves it unchanged, -2 returns to the default (MAVLink)."""
         if not math.isfinite(speed) or speed == -1.0:
             return None if speed == -1.0 else "Speed change denied: not a number"
+        if speed == -2.0:
+            self.fw_speed = self.mc_speed = None
+            return None
         if kind in (0, 1) and self.vtol in (FW, TO_FW) or kind == 0:
             lo, hi = self.air.fw_speed_range()
             if not lo <= speed <= hi:
@@ -801,6 +828,40 @@ class FigureEight(Task):
         k = 3.0 / max(0.5 * self.minor, 20.0)
         g.cruise(st, chi_q - math.radians(80.0) * (2.0 / math.pi) * math.atan(k * e_py), self.alt_m)
         return False
+
+
+@dataclass
+class Orbit(Task):
+    """MAV_CMD_DO_ORBIT: circle ``(cn, ce)`` at ``|radius|`` m (positive: clockwise seen from above,
+    as MAVLink's) at ``alt_m``; for ``angle_rad`` (None: until told otherwise).  Wing-borne the
+    loiter's guidance field at the turn radius or more; in hover the hover target led along the
+    circle at ``speed`` m/s (a carrot a fixed angle ahead, at most 0.6 rad)."""
+    cn: float
+    ce: float
+    radius: float
+    speed: float
+    alt_m: float
+    angle_rad: float | None = None
+    name: str = "orbit"
+    angle: float = 0.0
+    _phi_prev: float | None = None
+
+    def step(self, g, st):
+        lam = 1.0 if self.radius >= 0 else -1.0
+        rho = abs(self.radius)
+        phi = math.atan2(st.e - self.ce, st.n - self.cn)
+        if g.vtol in (FW, TO_FW):
+            rho = max(rho, g.turn_radius(st))
+            g.follow_orbit(st, self.cn, self.ce, rho, lam, self.alt_m)
+        else:
+            lead = lam * min(0.6, max(self.speed, 1.0) * 1.5 / max(rho, 1.0))
+            g.hover_to(st, self.cn + rho * math.cos(phi + lead), self.ce + rho * math.sin(phi + lead), self.alt_m,
+                       self.speed)
+        on_circle = abs(math.hypot(st.n - self.cn, st.e - self.ce) - rho) < 0.25 * rho + 2.0
+        if self._phi_prev is not None:
+            self.angle += abs(wrap(phi - self._phi_prev))
+        self._phi_prev = phi if on_circle else None
+        return self.angle_rad is not None and self.angle >= self.angle_rad
 
 
 @dataclass

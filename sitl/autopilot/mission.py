@@ -49,19 +49,71 @@ class Item:
     mission_type: int = 0
 
 
-def check_item(it: Item) -> str | None:
-    """Why the autopilot cannot fly ``it`` (None: it can)."""
+# MAV_MISSION_RESULT (MAVLink common.xml): why an upload is refused
+MISSION_UNSUPPORTED_FRAME, MISSION_UNSUPPORTED = 2, 3
+MISSION_INVALID_PARAM = {1: 6, 2: 7, 3: 8, 4: 9, 5: 10, 6: 11, 7: 12}    # MAV_MISSION_INVALID_PARAMn (5: _X, 6: _Y)
+
+# What param1..param4 of each item may hold, by the parameter's meaning in MAVLink's common.xml:
+# "f" a finite number (it is flown); "n" finite or NaN, NaN meaning "unchanged / the default" (a yaw,
+# an exit track, a loiter or acceptance radius, a hold time: what MAVLink and MAVSDK leave NaN when
+# unset); "-" not used by the built-in autopilot (any value).  Param7 (z) of an item with a
+# position must be finite; x and y are integers (degE7) within range.
+PARAM_SPEC = {
+    NAV_WAYPOINT: "nnnn",           # hold s, acceptance radius, pass radius, yaw
+    NAV_LOITER_UNLIM: "--nn",       # -, -, radius, yaw
+    NAV_LOITER_TURNS: "f-nn",       # turns, heading required, radius, exit track
+    NAV_LOITER_TIME: "f-nn",        # time s, heading required, radius, exit track
+    NAV_LOITER_TO_ALT: "-n-n",      # heading required, radius, -, exit track
+    NAV_TAKEOFF: "---n",            # pitch, -, -, yaw
+    NAV_VTOL_TAKEOFF: "---n",       # -, transition heading, -, yaw
+    NAV_LAND: "---n",               # abort altitude, precision land mode, -, yaw
+    NAV_VTOL_LAND: "--nn",          # options, -, approach altitude, yaw
+    NAV_RETURN_TO_LAUNCH: "----",
+    DO_VTOL_TRANSITION: "f---",     # the state: 3 (MC) or 4 (FW)
+    DO_CHANGE_SPEED: "ff--",        # speed type 0..3, speed (-1 unchanged, -2 default), throttle, -
+    DO_LAND_START: "----",
+}
+
+
+def check_item_result(it: Item) -> tuple[int, str] | None:
+    """Why the autopilot cannot fly ``it``, as (MAV_MISSION_RESULT, message); None: it can.
+
+    Checked at upload, item by item (``PARAM_SPEC``), so that no value reaches the guidance that it
+    would fail on in flight (a NaN speed type once stopped the simulation when flown)."""
     name = SUPPORTED.get(it.command)
     if name is None:
-        return f"mission item {it.seq}: command {it.command} is not supported by the built-in autopilot"
+        return MISSION_UNSUPPORTED, f"mission item {it.seq}: command {it.command} is not supported by the built-in autopilot"
+    params = (it.param1, it.param2, it.param3, it.param4)
+    for k, (kind, v) in enumerate(zip(PARAM_SPEC[it.command], params), start=1):
+        if kind == "f" and not math.isfinite(v) or kind == "n" and math.isinf(v):
+            return MISSION_INVALID_PARAM[k], f"mission item {it.seq} ({name}): param{k} {v} is not a finite number"
     if it.command in POSITIONED:
         if it.frame not in FRAMES_GLOBAL_REL + FRAMES_GLOBAL_AMSL:
-            return f"mission item {it.seq} ({name}): frame {it.frame} not supported (global frames 0, 3, 5, 6)"
-        if not (-90e7 <= it.x <= 90e7 and -180e7 <= it.y <= 180e7) or not math.isfinite(it.z):
-            return f"mission item {it.seq} ({name}): position out of range"
-    if it.command == DO_VTOL_TRANSITION and int(it.param1) not in (3, 4):
-        return f"mission item {it.seq} (DO_VTOL_TRANSITION): state {it.param1:g} is neither 3 (MC) nor 4 (FW)"
+            return MISSION_UNSUPPORTED_FRAME, (f"mission item {it.seq} ({name}): frame {it.frame} not supported "
+                                               f"(global frames 0, 3, 5, 6)")
+        if not -90e7 <= it.x <= 90e7:
+            return MISSION_INVALID_PARAM[5], f"mission item {it.seq} ({name}): latitude {it.x * 1e-7:g} out of range"
+        if not -180e7 <= it.y <= 180e7:
+            return MISSION_INVALID_PARAM[6], f"mission item {it.seq} ({name}): longitude {it.y * 1e-7:g} out of range"
+        if not math.isfinite(it.z):
+            return MISSION_INVALID_PARAM[7], f"mission item {it.seq} ({name}): altitude {it.z} is not a finite number"
+    if it.command == DO_VTOL_TRANSITION and it.param1 not in (3.0, 4.0):
+        return MISSION_INVALID_PARAM[1], (f"mission item {it.seq} (DO_VTOL_TRANSITION): state {it.param1:g} is "
+                                          f"neither 3 (MC) nor 4 (FW)")
+    if it.command == DO_CHANGE_SPEED:
+        if it.param1 not in (0.0, 1.0, 2.0, 3.0):
+            return MISSION_INVALID_PARAM[1], (f"mission item {it.seq} (DO_CHANGE_SPEED): speed type {it.param1:g} "
+                                              f"is not 0..3 (SPEED_TYPE)")
+        if it.param2 < 0.0 and it.param2 not in (-1.0, -2.0):
+            return MISSION_INVALID_PARAM[2], (f"mission item {it.seq} (DO_CHANGE_SPEED): speed {it.param2:g} "
+                                              f"(-1 unchanged, -2 default, else >= 0)")
     return None
+
+
+def check_item(it: Item) -> str | None:
+    """Why the autopilot cannot fly ``it`` (None: it can): :func:`check_item_result`'s message."""
+    why = check_item_result(it)
+    return None if why is None else why[1]
 
 
 class MissionRunner:

@@ -10,7 +10,9 @@ endpoint; the table says where.
 from __future__ import annotations
 
 import math
+import struct
 import threading
+import zlib
 from dataclasses import dataclass
 
 INT32, REAL32 = 6, 9            # MAV_PARAM_TYPE
@@ -87,14 +89,36 @@ class ParamTable:
         with self._lock:
             return self._v.get(name, default)
 
+    def in_range(self, name: str, value: float) -> bool:
+        p = BY_NAME[name]
+        return p.lo <= value <= p.hi
+
+    def range_text(self, name: str, value: float) -> str:
+        p = BY_NAME[name]
+        return f"{name}: {value:g} outside {p.lo:g}..{p.hi:g} {p.unit}".rstrip()
+
+    def hash_check(self) -> int:
+        """PX4's ``_HASH_CHECK`` (``param_hash_check``): CRC-32 (PX4's ``crc32part``: no pre- or
+        post-inversion, from 0) over each parameter's name and its 4 value bytes, in index order;
+        QGroundControl compares it with the one of its cache."""
+        crc = 0
+        for name in self.names:
+            v = self[name]
+            raw = struct.pack("<i", int(v)) if self.kind(name) == INT32 else struct.pack("<f", v)
+            for chunk in (name.encode(), raw):
+                crc = zlib.crc32(chunk, crc ^ 0xFFFFFFFF) ^ 0xFFFFFFFF
+        return crc
+
     def index(self, name: str) -> int:
         return self.names.index(name)
 
     def kind(self, name: str) -> int:
         return BY_NAME[name].kind
 
-    def set(self, name: str, value: float) -> str | None:
-        """Set ``name``; returns None, or why the value is refused (unknown, not finite, out of range)."""
+    def set(self, name: str, value: float, enforce_range: bool = True) -> str | None:
+        """Set ``name``; returns None, or why the value is refused (unknown, not finite, out of range;
+        with ``enforce_range`` False a value outside the documented range is set, as PX4 sets one
+        from a ground station: its ranges are metadata for the ground station)."""
         p = BY_NAME.get(name)
         if p is None:
             return f"no parameter {name}"
@@ -102,8 +126,8 @@ class ParamTable:
             return f"{name}: not a finite number"
         if p.kind == INT32:
             value = float(round(value))
-        if not p.lo <= value <= p.hi:
-            return f"{name}: {value:g} outside {p.lo:g}..{p.hi:g} {p.unit}".rstrip()
+        if enforce_range and not self.in_range(name, value):
+            return self.range_text(name, value)
         with self._lock:
             self._v[name] = float(value)
         return None
