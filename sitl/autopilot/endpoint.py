@@ -1,24 +1,28 @@
 """The built-in autopilot's MAVLink endpoint: what PX4 SITL is to a ground station, so that MAVSDK and
 QGroundControl fly it unchanged (MAVLink 2, pymavlink's ``common`` dialect; optional signing).
 
-Links as PX4 SITL's (``px4-rc.mavlink``): one UDP socket on 127.0.0.1 (ephemeral port) sending to
-UDP 14540+N (the API/MAVSDK link) and 14550 (the GCS link) plus any ``--mavlink udp://HOST:PORT``;
-whoever sends to it is answered too.  System id 1+N, component 1 (MAVSDK's discovery needs
-component 1; its checks are listed in ``docs/autopilot.md``).
+Links as PX4 SITL's (``px4-rc.mavlink``): the API link, a UDP socket on 127.0.0.1 (ephemeral port)
+sending to 14540+N (MAVSDK) and any ``--mavlink udp://HOST:PORT``; the GCS link, a socket bound
+to 18570+N sending to 14550 (QGroundControl; from the API socket if 18570+N is taken).  Whoever
+sends a valid message to either is answered too (the peers, below).  System id 1+N, component 1
+(MAVSDK's discovery needs component 1; its checks are listed in ``docs/autopilot.md``).
 
 One concern per class, as MAVSDK's server plugins:
 
 * :class:`TelemetryServer`: HEARTBEAT (autopilot PX4, the VTOL's MAV_TYPE, PX4's custom modes),
   SYS_STATUS (sensor health, pre-arm bit), ATTITUDE(_QUATERNION), GLOBAL_POSITION_INT,
   LOCAL_POSITION_NED, VFR_HUD, ALTITUDE, GPS_RAW_INT, EXTENDED_SYS_STATE, HOME_POSITION,
-  BATTERY_STATUS, MISSION_CURRENT, STATUSTEXT, on simulated time; SET_MESSAGE_INTERVAL and
-  REQUEST_MESSAGE (AUTOPILOT_VERSION, HOME_POSITION, ...);
-* :class:`CommandServer`: COMMAND_LONG / COMMAND_INT: arm/disarm, take-off, land, DO_SET_MODE,
-  DO_VTOL_TRANSITION, DO_REPOSITION, DO_CHANGE_SPEED, INJECT_FAILURE; unknown commands are acked
-  UNSUPPORTED, refused ones DENIED / TEMPORARILY_REJECTED with a STATUSTEXT saying why;
-* :class:`MissionServer`: upload (MISSION_REQUEST_INT driven, per-item timeout, an item it cannot fly
-  rejects the upload, named), download, clear, set current; MISSION_ITEM_REACHED;
-* :class:`ParamServer`: PARAM_REQUEST_LIST / _READ / PARAM_SET (PX4's byte-wise encoding of ints).
+  BATTERY_STATUS, MISSION_CURRENT, STATUSTEXT (chunked past 50 characters), on simulated time;
+  on request AUTOPILOT_VERSION, PROTOCOL_VERSION, HIL_STATE_QUATERNION (ground truth);
+* :class:`CommandServer`: COMMAND_LONG / COMMAND_INT and SET_MODE: arm/disarm, take-off, land,
+  modes, transitions, reposition (and QGC's Pause / Change Altitude), orbit, speed, home, stream
+  rates, message requests, INJECT_FAILURE; unknown commands are acked UNSUPPORTED, refused ones
+  DENIED / TEMPORARILY_REJECTED with a STATUSTEXT saying why;
+* :class:`MissionServer`: upload (MISSION_REQUEST_INT driven, each item checked as it comes, per-item
+  timeout, an item it cannot fly rejects the upload, named), download, clear, set current;
+  MISSION_ITEM_REACHED;
+* :class:`ParamServer`: PARAM_REQUEST_LIST / _READ / PARAM_SET (PX4's byte-wise encoding of ints,
+  ``_HASH_CHECK``).
 
 Threads, and one owner for each piece of state they share (so that no table is changed while
 another thread iterates it):
@@ -78,6 +82,7 @@ INT32_MAX = 2**31 - 1           # COMMAND_INT x / y "not set" (MAVLink)
 MAX_PEERS = 16                  # ground stations, APIs and scripts at once; more: the longest silent goes
 INBOX_MAX = 512                 # commands waiting for the simulation step
 MAX_MISSION_ITEMS = 1000        # an upload of more: MISSION_ACK NO_SPACE
+ALT_LIMIT_M = 10000.0           # a commanded altitude further from home's than this is refused
 STATUSTEXT_CHUNKS_MAX = 20      # MAVLink 2 chunks of 50 characters: 1000 characters at most
 
 # PX4's custom mode (main << 16 | sub << 24), as MAVSDK decodes it (core/px4_custom_mode.hpp)
@@ -573,6 +578,10 @@ class _Cmd:
     src: tuple[int, int]
 
 
+class Refused(Exception):
+    """A command refused for a value it carries (DENIED, the message said in a STATUSTEXT)."""
+
+
 class CommandServer:
     """COMMAND_LONG / COMMAND_INT and SET_MODE (module docstring): the receive thread checks the
     target and posts a known command to the simulation thread, which executes and acknowledges it;
@@ -628,6 +637,8 @@ class CommandServer:
         """Simulation thread: execute ``c`` and acknowledge it (a refusal with a STATUSTEXT saying why)."""
         try:
             out = self.execute(src, st, c)
+        except Refused as e:
+            out = str(e)
         except Exception as e:             # a command must never stop the simulation
             self.ep.records.note("handler_errors", f"command {c.command}: {type(e).__name__}: {e}")
             out = f"Command {c.command} failed: {type(e).__name__}: {e}"
@@ -758,21 +769,26 @@ class CommandServer:
 
     def _position(self, g, c: _Cmd) -> tuple[float | None, float | None, float | None]:
         """A command's position: (north, east) m from home and height (the guidance's) to go to;
-        None where not set: NaN, or INT32_MAX in COMMAND_INT (MAVLink), or lat = lon = 0."""
+        None where not set (MAVLink: NaN, INT32_MAX in COMMAND_INT; lat = lon = 0 too).  A value
+        set but impossible (inf, a latitude beyond 90 deg, an altitude beyond ``ALT_LIMIT_M`` of
+        home) raises :class:`Refused`: it is not taken as "not set", nor flown to."""
         if c.frame is None:
             lat, lon, alt, frame = c.x, c.y, c.z, mavlink.MAV_FRAME_GLOBAL
         else:
             unset = c.x == INT32_MAX or c.y == INT32_MAX
             lat, lon, alt, frame = (math.nan if unset else c.x * 1e-7), (math.nan if unset else c.y * 1e-7), c.z, c.frame
-        if not math.isfinite(alt):
+        if math.isnan(alt):
             h = None
         elif frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
             h = g.h_rest + alt
         else:
             h = alt - self.ep.geo.alt0_m + g.h_rest     # AMSL: home's ground is alt0 (telemetry's too)
-        if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0 and lon == 0) \
-                or not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        if h is not None and not abs(h - g.h_rest) <= ALT_LIMIT_M:
+            raise Refused(f"Command {c.command} denied: altitude {alt:g} m is not within {ALT_LIMIT_M:g} m of home")
+        if math.isnan(lat) or math.isnan(lon) or (lat == 0 and lon == 0):
             return None, None, h
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise Refused(f"Command {c.command} denied: position {lat:g}, {lon:g} deg out of range")
         n, e = self.ep.geo.to_ned(lat, lon)
         return n, e, h
 
@@ -795,6 +811,9 @@ class CommandServer:
         NaN: for ever), the centre (unset: here), the altitude (NaN: this one)."""
         p = c.params
         n, e, h = self._position(g, c)
+        for k in (0, 1, 3):
+            if math.isinf(p[k]):
+                raise Refused(f"Orbit denied: param{k + 1} is infinite (NaN: the default)")
         fw = g.vtol in (FW, TO_FW)
         radius = p[0] if math.isfinite(p[0]) and p[0] != 0 else (g.params["NAV_LOITER_RAD"] if fw else 10.0)
         speed = p[1] if math.isfinite(p[1]) and p[1] > 0 else 2.0

@@ -386,6 +386,7 @@ class Guidance:
     t_landed: float | None = None
     _hdg_cmd: float | None = None
     _alt_cmd: float = 0.0
+    _takeoff_alt: float | None = None   # a take-off asked for while disarmed (flown at arming)
     home_ne: tuple[float, float] = (0.0, 0.0)
     _x: object = None               # the state vector, for a controller reset at take-off
 
@@ -560,8 +561,10 @@ class Guidance:
         self.t_armed, self.t_landed = st.t, None
         self.h_rest = st.h
         self.tasks.clear()
-        self.mode = "HOLD" if self.mode not in ("MISSION",) else self.mode
         self.event(st.t, "Armed by external command")
+        if self.mode == "TAKEOFF":              # a take-off asked for while disarmed: now
+            return self.takeoff(st, self._takeoff_alt)
+        self.mode = "HOLD" if self.mode not in ("MISSION",) else self.mode
         return None
 
     def disarm(self, t: float, why: str = "", force: bool = False) -> str | None:
@@ -578,10 +581,17 @@ class Guidance:
         return None
 
     def takeoff(self, st: NavState, alt_m: float | None = None) -> str | None:
-        if not self.armed:
-            return "Takeoff denied: disarmed"
+        """Take off to ``alt_m`` above home (None: ``MIS_TAKEOFF_ALT``).  Disarmed on the ground, as
+        PX4 does: the mode becomes TAKEOFF and arming takes off (QGroundControl's Takeoff button
+        sends the take-off first and arms once it is accepted)."""
         if self.landed != ON_GROUND:
             return "Takeoff denied: already flying"
+        if not self.armed:
+            if not self.ready:
+                return "Takeoff denied: system not ready (estimates not valid yet)"
+            self.mission_pause()
+            self.mode, self._takeoff_alt = "TAKEOFF", alt_m
+            return None
         alt = self.params["MIS_TAKEOFF_ALT"] if alt_m is None or not math.isfinite(alt_m) else alt_m
         self._start_flight(st)
         self.mode = "TAKEOFF"
