@@ -10,7 +10,9 @@ script replaces what is between with what it measures here, and leaves everythin
   ``bench/missions_campaign.py --md FILE`` wrote (``--px4 FILE`` once per campaign);
 * ``builtin_summary`` (README) and ``builtin_results`` (docs/autopilot.md): the same for the
   built-in autopilot (``bench/missions_campaign.py --autopilot builtin --md FILE``, ``--builtin FILE``);
-* ``lockstep`` (docs/px4.md): the output of ``bench/bench_px4_lockstep.py`` (``--lockstep FILE``);
+* ``lockstep`` (docs/px4.md and docs/benchmarks.md): the output of ``bench/bench_px4_lockstep.py``
+  (``--lockstep FILE``);
+* ``fuzz`` (docs/benchmarks.md): the output of ``bench/bench_fuzz.py`` (``--fuzz FILE``);
 * ``sweep`` (docs/ci.md): ``bench/bench_sweep.py``'s output and a sweep's ``summary.md`` (``--sweep FILE``);
 * ``ardupilot_results``, ``ardupilot_lockstep`` (docs/ardupilot.md): ``bench/missions_campaign.py
   --autopilot ardupilot --md FILE`` (``--ardupilot FILE``) and ``bench/bench_ardupilot_lockstep.py``'s
@@ -18,7 +20,7 @@ script replaces what is between with what it measures here, and leaves everythin
   run now (the tilt-wing's fixed-wing pitch moments and level trims with the front-rotor script).
 
     python bench/docs_figures.py [--px4 CAMPAIGN.md ...] [--builtin CAMPAIGN.md ...] [--lockstep LOCKSTEP.txt]
-                                 [--check]
+                                 [--fuzz FUZZ.txt] [--check]
 
 ``--check`` writes nothing and exits 1 when a block would change (the runs are deterministic on
 one machine; another machine's round-off may move the last digit).
@@ -170,6 +172,7 @@ def main() -> int:
     ap.add_argument("--ardupilot-lockstep", type=Path, action="append", default=[],
                     help="the output of bench/bench_ardupilot_lockstep.py (docs/ardupilot.md)")
     ap.add_argument("--lockstep", type=Path, help="the output of bench/bench_px4_lockstep.py")
+    ap.add_argument("--fuzz", type=Path, help="the output of bench/bench_fuzz.py (docs/benchmarks.md)")
     ap.add_argument("--sweep", type=Path, action="append", default=[],
                     help="the output of bench/bench_sweep.py, a sweep's summary.md (docs/ci.md)")
     ap.add_argument("--no-runs", action="store_true", help="leave the quick start and built-in blocks alone")
@@ -177,7 +180,7 @@ def main() -> int:
     args = ap.parse_args()
     blocks: dict[str, dict[str, str]] = {"README.md": {}, "docs/controller.md": {}, "docs/px4.md": {},
                                          "docs/tiltwing_transition.md": {}, "docs/autopilot.md": {}, "docs/ci.md": {},
-                                         "docs/ardupilot.md": {}}
+                                         "docs/ardupilot.md": {}, "docs/benchmarks.md": {}}
     if not args.no_runs:
         blocks["README.md"]["quickstart"] = quickstart()
         blocks["docs/controller.md"]["builtin"], blocks["docs/tiltwing_transition.md"]["table2"] = builtin()
@@ -193,7 +196,9 @@ def main() -> int:
     if args.ardupilot_lockstep:
         blocks["docs/ardupilot.md"]["ardupilot_lockstep"] = "\n\n".join(lockstep(f) for f in args.ardupilot_lockstep)
     if args.lockstep:
-        blocks["docs/px4.md"]["lockstep"] = lockstep(args.lockstep)
+        blocks["docs/px4.md"]["lockstep"] = blocks["docs/benchmarks.md"]["lockstep"] = lockstep(args.lockstep)
+    if args.fuzz:
+        blocks["docs/benchmarks.md"]["fuzz"] = lockstep(args.fuzz)
     if args.sweep:
         blocks["docs/ci.md"]["sweep"] = "\n\n".join(lockstep(f) if f.suffix != ".md" else sweep_summary(f)
                                                     for f in args.sweep)

@@ -350,16 +350,8 @@ def test_on_the_ground_relative_altitude_and_local_z_read_zero(gcs):
 
 def _first(sock: socket.socket, mav, mtype: str, timeout_s: float = 5.0):
     """The first ``mtype`` message ``sock`` receives, and where it came from."""
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        try:
-            data, addr = sock.recvfrom(65535)
-        except socket.timeout:
-            continue
-        m = next((m for m in mav.parse_buffer(data) or [] if m.get_type() == mtype), None)
-        if m is not None:
-            return m, addr
-    raise AssertionError(f"no {mtype} within {timeout_s} s")
+    from sitl.autopilot.fuzz import receive_until
+    return receive_until(sock, mav, lambda m: m.get_type() == mtype, timeout_s)
 
 
 def test_the_gcs_link_serves_18570_plus_n_as_px4_sitl_does():
