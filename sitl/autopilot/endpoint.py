@@ -233,12 +233,17 @@ class Link:
             except OSError as e:            # another vehicle (or PX4) has it: the API link still works
                 gs.close()
                 self.gcs_error = f"GCS port {gcs_bind[0]}:{gcs_bind[1]}: {e.strerror}"
+        # two codecs, one per owner: ``mav`` packs (sequence numbers, outgoing signatures) under the
+        # lock, ``rx_mav`` parses in the receive thread (its buffer, the incoming signatures'
+        # timestamps): pymavlink's checking of a signature moves the timestamp it signs with
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=COMP_ID)
-        self.mav.robust_parsing = True
+        self.rx_mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=COMP_ID)
+        self.rx_mav.robust_parsing = True
         if signing_key is not None:
-            self.mav.signing.secret_key = signing_key
-            self.mav.signing.link_id = 0
-            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+            for m in (self.mav, self.rx_mav):
+                m.signing.secret_key = signing_key
+                m.signing.link_id = 0
+                m.signing.timestamp = int((time.time() - 1420070400) * 1e5)
             self.mav.signing.sign_outgoing = True
         self.targets: list[tuple[tuple[str, int], socket.socket]] = [(t, self.sock) for t in targets]
         if gcs_target is not None:
@@ -1239,7 +1244,7 @@ class Endpoint:
         its sender a peer if any message in it is valid (and signed, with signing), each message
         answered.  Never raises."""
         link = self.link
-        mav = link.mav
+        mav = link.rx_mav
         if len(mav.buf) > mav.buf_index:    # a datagram is whole: what a truncated one left is dropped
             link.bad += 1
         mav.buf, mav.buf_index = bytearray(), 0
