@@ -8,4 +8,5 @@ MAVLink endpoint, so that MAVSDK scripts and QGroundControl fly it as they fly P
 * :mod:`.endpoint`: the MAVLink vehicle (telemetry, commands, missions, parameters);
 * :mod:`.source`: all of it as the runner's actuator source;
 * :mod:`.launch`: ``vtol-sitl fly --autopilot builtin``.
+* :mod:`.fuzz`: seeded hostile MAVLink traffic, for the endpoint's fuzz test and ``bench/bench_fuzz.py``.
 """
