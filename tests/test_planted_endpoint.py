@@ -117,25 +117,30 @@ def test_position_velocity_heading_and_climb_in_each_messages_frame_and_unit(veh
     ground track, atan2(4, 3) = 53.13 deg), ALTITUDE (relative m), ATTITUDE (yaw rad)."""
     x = _level(vehicle, (100.0, -50.0, -30.0), (3.0, 4.0, -2.0), yaw_deg=30.0)
     got = _telemetry(vehicle, x)
+    # heights as PX4's estimate has them: from where the vehicle rests on the ground (its body origin
+    # stands above the ground there), not from the simulation's NED origin
+    standing = x.copy()
+    vehicle.place_on_ground(standing)
+    h = 30.0 + float(standing[2])
     g = got["GLOBAL_POSITION_INT"][-1]
-    assert g.relative_alt == pytest.approx(30_000, abs=2)
-    assert g.alt == pytest.approx(1000 * (HOME[2] + 30.0), abs=2)
+    assert g.relative_alt == pytest.approx(1000 * h, abs=2)
+    assert g.alt == pytest.approx(1000 * (HOME[2] + h), abs=2)
     assert (g.vx, g.vy, g.vz) == (300, 400, -200)
     assert g.hdg == pytest.approx(3000, abs=2)
     assert (g.lat - HOME[0] * 1e7) * 1e-7 * 111_200 == pytest.approx(100.0, rel=0.01)          # north
     assert (g.lon - HOME[1] * 1e7) * 1e-7 * 111_200 * math.cos(math.radians(HOME[0])) == pytest.approx(-50.0, rel=0.01)
     lp = got["LOCAL_POSITION_NED"][-1]
-    assert (lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz) == pytest.approx((100.0, -50.0, -30.0, 3.0, 4.0, -2.0), abs=1e-5)
+    assert (lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz) == pytest.approx((100.0, -50.0, -h, 3.0, 4.0, -2.0), abs=1e-5)
     hud = got["VFR_HUD"][-1]
     assert hud.climb == pytest.approx(2.0, abs=1e-5) and hud.groundspeed == pytest.approx(5.0, abs=1e-5)
-    assert hud.heading == 30 and hud.alt == pytest.approx(HOME[2] + 30.0, abs=0.01)
+    assert hud.heading == 30 and hud.alt == pytest.approx(HOME[2] + h, abs=0.01)
     assert hud.airspeed == pytest.approx(math.sqrt(3 ** 2 + 4 ** 2 + 2 ** 2), abs=1e-4)          # still air
     gps = got["GPS_RAW_INT"][-1]
     assert gps.vel == 500 and gps.cog == pytest.approx(round(100 * math.degrees(math.atan2(4.0, 3.0))), abs=1)
-    assert gps.fix_type >= 3 and gps.alt == pytest.approx(1000 * (HOME[2] + 30.0), abs=2)
+    assert gps.fix_type >= 3 and gps.alt == pytest.approx(1000 * (HOME[2] + h), abs=2)
     alt = got["ALTITUDE"][-1]
-    assert alt.altitude_relative == pytest.approx(30.0, abs=1e-4)
-    assert alt.altitude_amsl == pytest.approx(HOME[2] + 30.0, abs=0.01)
+    assert alt.altitude_relative == pytest.approx(h, abs=1e-4)
+    assert alt.altitude_amsl == pytest.approx(HOME[2] + h, abs=0.01)
     att = got["ATTITUDE"][-1]
     assert (att.roll, att.pitch, att.yaw) == pytest.approx((0.0, 0.0, math.radians(30.0)), abs=1e-5)
 

@@ -91,7 +91,11 @@ class BuiltinAutopilot:
     # --- ActuatorSource ------------------------------------------------------------------------------
     def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
         self.guidance.home_ne = (float(x[0]), float(x[1]))
-        self.guidance.h_rest = float(-x[2])
+        # heights from where the body origin rests on the ground in the start's attitude (a tailsitter's
+        # on its tail), as PX4's estimate has them, whether the flight starts there or in the air
+        standing = np.array(x, dtype=float)
+        self.vehicle.place_on_ground(standing)
+        self.guidance.h_rest = float(-standing[2])
         self.nav = self.nav_state(t_us * 1e-6, x)
         self.guidance._x = x
         if self.pace is not None:
