@@ -125,7 +125,7 @@ def bench_endpoint(n: int, seed: int) -> list[str]:
 # --- the PX4 bridge's input ------------------------------------------------------------------------------
 def bench_px4(n: int, seed: int) -> list[str]:
     from sitl.px4 import mavlink_io as pmav
-    from sitl.px4.bridge import _controls_datagram, _map_controls, output_map
+    from sitl.px4.bridge import controls_datagram_kernel, map_controls_kernel, output_map
 
     fz = Fuzzer(seed)
     valid, traffic = mavlink_traffic(fz, n // 2, (1, 1))
@@ -148,22 +148,22 @@ def bench_px4(n: int, seed: int) -> list[str]:
                                (4, 2, 1.0, 0.0, -1.0, 1.0), (5, 3, -1.0, 0.0, -1.0, 1.0)])
     u = u_idle.copy()
     rx = np.zeros(pmav.RX_BYTES, dtype=np.uint8)        # the bridge's receive buffer, with its scratch tail
-    _controls_datagram(rx, 0, u, omap)          # compiled before the clock starts
+    controls_datagram_kernel(rx, 0, u, omap)          # compiled before the clock starts
     parser = pmav.Parser()
     got: Counter = Counter()
     applied = not_finite = fast = 0
     t0 = time.perf_counter()
     for d in traffic:
         rx[:len(d)] = np.frombuffer(d, dtype=np.uint8)
-        status, _, _ = _controls_datagram(rx, len(d), u, omap)
+        status, _, _ = controls_datagram_kernel(rx, len(d), u, omap)
         if status >= 0 and not parser.buf:
             fast += 1
-        for f in parser.feed(d):
+        for f in parser.feed(d, whole=True):        # UDP: one datagram of whole frames (TCP: a stream)
             got[(f.msg_id, f.system_id, f.component_id, f.payload)] += 1
             if f.msg_id == pmav.MSG_HIL_ACTUATOR_CONTROLS:
                 _, c, mode, _ = pmav.decode_actuator_controls(f.payload)
                 omap[0:16] = c
-                s = _map_controls(mode, u, omap)
+                s = map_controls_kernel(mode, u, omap)
                 applied += s == 0
                 not_finite += not all(math.isfinite(v) for v in c)
             elif f.msg_id == pmav.MSG_COMMAND_LONG:
@@ -172,15 +172,13 @@ def bench_px4(n: int, seed: int) -> list[str]:
     wall = time.perf_counter() - t0
     missing = expected - got
     lost = sum(missing.values())
-    # a TCP stream parser's share: a corrupt frame whose 16-bit CRC passes by chance (about one in
-    # 65,536 of the bad-CRC checks) swallows the frame after it; bytes still waiting at the end
-    leftover = len(parser.buf)
-    tail = sum(1 for f in pmav.Parser().feed(bytes(parser.buf)) if (f.msg_id, f.system_id, f.component_id,
-                                                                     f.payload) in missing)
+    # parsed as UDP datagrams (each alone: a broken frame cannot take the next datagram as its rest);
+    # over TCP a corrupt frame whose 16-bit CRC passes by chance (about one in 65,536 of the bad-CRC
+    # checks) can swallow the start of the next read
     return [f"PX4 bridge input (Parser, decode, map_controls): {len(traffic)} datagrams, "
             f"{sum(expected.values())} intact valid frames, {wall:.1f} s ({1e6 * wall / len(traffic):.1f} us each)",
-            f"  frames out {parser.frames}, intact frames lost {lost} ({tail} of them in the {leftover} bytes "
-            f"left waiting at the end; chance CRC passes expected {parser.bad_crc / 65536:.2f}), "
+            f"  frames out {parser.frames}, intact frames lost {lost} "
+            f"(chance CRC passes expected {parser.bad_crc / 65536:.2f}), "
             f"garbage bytes {parser.garbage_bytes}, "
             f"bad CRC {parser.bad_crc}, unknown {parser.unknown}; controls applied {applied}, "
             f"with NaN/inf {not_finite} (ignored), the compiled one-frame path {fast}; commands always finite "

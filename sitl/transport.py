@@ -26,6 +26,7 @@ class TcpServer:
     """Listening TCP socket with at most one connected peer at a time."""
 
     kind = "tcp"
+    datagrams = False           # a byte stream: a frame may span reads
 
     def __init__(self, host: str, port: int):
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -125,6 +126,7 @@ class UdpPeer:
     """UDP socket sending to PX4's ``simulator_mavlink -u`` port and receiving its replies."""
 
     kind = "udp"
+    datagrams = True            # each read is one datagram of whole frames
 
     def __init__(self, host: str, port: int):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -449,7 +449,7 @@ def test_compiled_checksum_and_actuator_fast_path_agree_with_the_parser():
         CONTROLS_APPLIED,
         CONTROLS_DISARMED,
         NOT_ONE_ACTUATOR_FRAME,
-        _controls_datagram,
+        controls_datagram_kernel,
         output_map,
     )
 
@@ -475,7 +475,7 @@ def test_compiled_checksum_and_actuator_fast_path_agree_with_the_parser():
 
     def fast(frame: bytes, u: np.ndarray) -> tuple[int, int]:
         rx[:len(frame)] = np.frombuffer(frame, np.uint8)
-        status, t_reply, flags = _controls_datagram(rx, len(frame), u, omap)
+        status, t_reply, flags = controls_datagram_kernel(rx, len(frame), u, omap)
         assert flags == (1 if status != NOT_ONE_ACTUATOR_FRAME else 0)
         return status, t_reply
 
@@ -868,3 +868,22 @@ def test_bad_input_exits_2_with_one_message(tmp_path, capsys):
     sc.write_text('[controller]\nkind = "open_loop"\nport = 4560\n')
     assert main(["run", str(sc)]) == 2
     assert "controller.port" in capsys.readouterr().err
+
+
+def test_a_datagram_is_parsed_alone_so_a_broken_frame_cannot_take_the_next_one():
+    """Over UDP each read is one datagram of whole frames: a frame cut short at a datagram's end is
+    broken, and its bytes go (garbage) instead of waiting for the next datagram, whose first frame
+    would otherwise be read as its rest (and lost whenever the 16-bit CRC passed by chance). A TCP
+    read (a stream) keeps them: there a frame may span reads."""
+    enc = mav.Encoder()
+    good = enc.hil_actuator_controls(7, [0.25] * 16, 129)
+    cut = enc.hil_actuator_controls(8, [0.5] * 16, 129)[:20]     # a frame's first 20 bytes
+    for whole in (True, False):
+        p = mav.Parser()
+        assert [f.msg_id for f in p.feed(good + cut, whole=whole)] == [mav.MSG_HIL_ACTUATOR_CONTROLS]
+        assert len(p.buf) == (0 if whole else 20)
+        assert p.garbage_bytes == (20 if whole else 0)
+    p = mav.Parser()
+    p.feed(cut, whole=True)
+    frames = p.feed(good, whole=True)
+    assert len(frames) == 1 and mav.decode_actuator_controls(frames[0].payload)[0] == 7

@@ -17,7 +17,7 @@ Behaviour follows PX4's ``SimulatorMavlink.cpp`` and Gazebo-classic's ``mavlink_
 
 Per exchange, two compiled kernels do the work between the socket calls: :func:`_exchange_frames`
 (sensor suite, noise, HIL_SENSOR and HIL_STATE_QUATERNION into one buffer) and
-:func:`_controls_datagram` (a read of exactly one HIL_ACTUATOR_CONTROLS: checked, decoded and
+:func:`controls_datagram_kernel` (a read of exactly one HIL_ACTUATOR_CONTROLS: checked, decoded and
 mapped to the vehicle's commands); anything else is parsed in Python (``mavlink_io.Parser``).
 
 Wall-clock pacing lives here, never in the physics; nothing wall-clock reaches the log.
@@ -184,12 +184,12 @@ def map_controls(mode: int, u: np.ndarray, omap: np.ndarray) -> int:
 
 
 @jit
-def _map_controls(mode, u, omap):
+def map_controls_kernel(mode, u, omap):
     return map_controls(mode, u, omap)
 
 
 @jit
-def _controls_datagram(rx, n, u, omap):
+def controls_datagram_kernel(rx, n, u, omap):
     """A read ``rx[:n]`` holding exactly one HIL_ACTUATOR_CONTROLS: applied, (``CONTROLS_*``,
     time_usec, flags); anything else: (``NOT_ONE_ACTUATOR_FRAME``, 0, 0), nothing applied."""
     ok, t_reply, mode, flags = mav.actuator_controls_datagram(rx, n, omap[MAP_CONTROLS:MAP_CONTROLS + 16])
@@ -213,8 +213,8 @@ def warm_up_kernels(vehicle: Vehicle) -> None:
     reply = mav.Encoder().hil_actuator_controls(0, [0.0] * 16, 0)
     rx[:len(reply)] = np.frombuffer(reply, np.uint8)
     omap = output_map(u, [(0, 0, 1.0, 0.0, 0.0, 1.0)])
-    _controls_datagram(rx, len(reply), u, omap)
-    _map_controls(0, u, omap)
+    controls_datagram_kernel(rx, len(reply), u, omap)
+    map_controls_kernel(0, u, omap)
     enc = mav.Encoder()
     enc.hil_sensor(0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0, 0.0, 0)
     enc.hil_gps(0, 0.0, 0.0, 0.0, 1.0, 1.0, (0.0,) * 3, 10)
@@ -415,21 +415,21 @@ class Px4LockstepSource:
         if n <= 0:
             return False
         if not self.parser.buf:     # the usual read in lockstep: one HIL_ACTUATOR_CONTROLS, compiled
-            status, t_reply, flags = _controls_datagram(self.rx, n, self.u, self.omap)
+            status, t_reply, flags = controls_datagram_kernel(self.rx, n, self.u, self.omap)
             if status != NOT_ONE_ACTUATOR_FRAME:
                 self.parser.frames += 1
                 return self._controls_received(status, t_reply, flags, t_us)
         got = False
         p = self.parser
         before = (p.garbage_bytes, p.bad_crc, p.unknown)
-        frames = p.feed(self.rx_view[:n])
+        frames = p.feed(self.rx_view[:n], whole=self.transport.datagrams)
         if (p.garbage_bytes, p.bad_crc, p.unknown) != before:
             self._warn_bad_bytes(before)
         for f in frames:
             if f.msg_id == mav.MSG_HIL_ACTUATOR_CONTROLS:
                 t_reply, controls, mode, flags = mav.decode_actuator_controls(f.payload)
                 self.omap[MAP_CONTROLS:MAP_CONTROLS + 16] = controls
-                status = _map_controls(mode, self.u, self.omap)
+                status = map_controls_kernel(mode, self.u, self.omap)
                 got = self._controls_received(status, t_reply, flags, t_us) or got
             elif f.msg_id == mav.MSG_COMMAND_LONG:
                 self._command(f)

@@ -328,7 +328,17 @@ class Parser:
     def reset(self) -> None:
         self.buf.clear()
 
-    def feed(self, data: bytes) -> list[Frame]:
+    def feed(self, data: bytes, whole: bool = False) -> list[Frame]:
+        """The frames that ``data`` completes. ``whole``: ``data`` is a datagram, which holds whole
+        frames only: what is left of it unparsed is a broken frame and goes (``garbage_bytes``),
+        so it cannot take the start of the next datagram as its rest and lose a good frame."""
+        out = self._feed(data)
+        if whole and self.buf:
+            self.garbage_bytes += len(self.buf)
+            self.buf.clear()
+        return out
+
+    def _feed(self, data: bytes) -> list[Frame]:
         buf = self.buf
         buf += data
         out: list[Frame] = []
