@@ -138,8 +138,10 @@ _CTRL_EXTERNAL = {"kind", "protocol", "transport", "host", "port", "instance", "
                   "max_speed", "reply_timeout_s", "max_timeouts", "connect_timeout_s", "boot_timeout_s",
                   "gps_delay_s", "noise"}
 _CTRL_BUILTIN = {"kind", "speed_m_s", "altitude_m", "heading_deg", "control_rate_hz"}
-_CRITERIA = {"max_altitude_error_m", "max_altitude_lost_m", "max_sideslip_deg", "paper_tolerance",
-             "require_transition"}
+_CRITERIA_LIMITS = ("max_altitude_error_m", "max_altitude_lost_m", "max_sideslip_deg", "paper_tolerance")
+_INTENSITIES = ("light", "moderate", "severe")
+_CRITERIA = {*_CRITERIA_LIMITS, "require_transition", "calm_air_only", *_INTENSITIES}
+_CRITERIA_WEATHER = {*_CRITERIA_LIMITS, "not_judged"}
 CONTROLLER_KINDS = ("open_loop", "external", "builtin")
 
 
@@ -305,13 +307,10 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
         # be silently ignored and a run could pass that nothing checked
         raise ConfigError(path, f"criteria.{next(iter(crit.t))}", f"no [criteria] with controller kind "
                           f"\"{kind}\" (they measure how the built-in controller tracks its setpoints)")
-    criteria = Criteria(
-        max_altitude_error_m=crit.number("max_altitude_error_m", None, 0.0),
-        max_altitude_lost_m=crit.number("max_altitude_lost_m", None, 0.0),
-        max_sideslip_deg=crit.number("max_sideslip_deg", None, 0.0),
-        paper_tolerance=crit.number("paper_tolerance", None, 0.0, 10.0),
-        require_transition=crit.boolean("require_transition", False))
-    if criteria.paper_tolerance is not None:
+    disturbances = _disturbances(env)
+    wind = env.vector("wind_ned_m_s", (0.0, 0.0, 0.0), 3)
+    criteria = _criteria(crit, disturbances, calm=not disturbances.any and not any(wind))
+    if any("paper_tolerance" in t for t in (crit.t, *(crit.t.get(n, {}) for n in _INTENSITIES))):
         from vehicle_models import vehicle_kind
         if vehicle_kind(vehicle, str(path)) != "tiltwing":
             raise ConfigError(path, "criteria.paper_tolerance", "a tilt-wing scenario (the paper's Table 2 has "
@@ -326,7 +325,6 @@ def parse_scenario(raw: dict[str, Any], path: Path) -> Scenario:
             raise ConfigError(path, f"${var}", f"a number in [{lo:g}, {hi:g}], got {from_env:g}")
         home[key] = env.number(key, default if from_env is None else from_env, lo, hi)
 
-    disturbances = _disturbances(env)
     faults = _faults(r)
     for f in faults:
         if f.unit.startswith("sensor_") and external and external.protocol == "ardupilot":
@@ -451,6 +449,32 @@ def _sensor_fault(f: _Reader, unit: str):
         key, _, expected = why.partition(": ")
         raise f.err(key, expected)
     return fault
+
+
+def _criteria(crit: _Reader, d: DisturbanceConfig, calm: bool) -> Criteria:
+    """``[criteria]`` for the scenario's weather.  ``calm_air_only`` names limits judged in calm air
+    only (no steady wind, turbulence, gust or shear: the paper's Table 2 ground distance cannot
+    hold in a wind); ``[criteria.light]``, ``.moderate``, ``.severe`` replace limits in that
+    MIL-F-8785C turbulence intensity (``not_judged``: limits that intensity does not judge)."""
+    lim = {"max_altitude_error_m": (0.0, math.inf), "max_altitude_lost_m": (0.0, math.inf),
+           "max_sideslip_deg": (0.0, math.inf), "paper_tolerance": (0.0, 10.0)}
+    vals = {k: crit.number(k, None, *lim[k]) for k in _CRITERIA_LIMITS}
+    calm_only = crit.t.get("calm_air_only", [])
+    if not isinstance(calm_only, list) or any(k not in _CRITERIA_LIMITS for k in calm_only):
+        raise crit.err("calm_air_only", f"a list of limits ({', '.join(_CRITERIA_LIMITS)}), got {calm_only!r}")
+    for name in _INTENSITIES:
+        w = crit.sub(name)
+        w.check_keys(_CRITERIA_WEATHER)
+        nj = w.t.get("not_judged", [])
+        if not isinstance(nj, list) or any(k not in _CRITERIA_LIMITS for k in nj):
+            raise w.err("not_judged", f"a list of limits ({', '.join(_CRITERIA_LIMITS)}), got {nj!r}")
+        over = {k: w.number(k, None, *lim[k]) for k in _CRITERIA_LIMITS if k in w.t}
+        if d.intensity == name:
+            vals.update(over)
+            vals.update(dict.fromkeys(nj))
+    if not calm:
+        vals.update(dict.fromkeys(calm_only))
+    return Criteria(**vals, require_transition=crit.boolean("require_transition", False))
 
 
 def _disturbances(env: _Reader) -> DisturbanceConfig:
