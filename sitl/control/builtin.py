@@ -34,7 +34,13 @@ def trim_initial_state(vehicle: Vehicle, ctrl, speed_m_s: float, altitude_m: flo
                        heading_deg: float) -> np.ndarray:
     """A state on the controller's trim corridor: the steady point nearest ``speed_m_s``
     (level, unaccelerated; for the tailsitter hover or wing-borne flight), at ``altitude_m``,
-    flying along ``heading_deg``, actuators at their trim."""
+    flying along ``heading_deg``, actuators at their trim.
+
+    The trims are air-relative: in a steady wind the state moves with the air (ground velocity =
+    trim velocity + wind), except the tailsitter's hover, whose reference holds its place over
+    the ground.  (Started at the trim's velocity over the ground, a tilt-wing at 30 m/s in an
+    8 m/s quartering head wind began at 36 m/s of airspeed and 9 deg of sideslip, off its
+    corridor's end, and never slowed; hovering in a head wind it began at 8 m/s of airspeed.)"""
     psi = math.radians(heading_deg)
     yaw = np.array([math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)])
     if vehicle.name == "tiltwing":
@@ -54,6 +60,8 @@ def trim_initial_state(vehicle: Vehicle, ctrl, speed_m_s: float, altitude_m: flo
     vx, vy = x[3], x[4]
     x[3], x[4] = math.cos(psi) * vx - math.sin(psi) * vy, math.sin(psi) * vx + math.cos(psi) * vy
     x[S.QUAT] = quat_mul(yaw, x[S.QUAT])
+    if vehicle.name == "tiltwing" or x[3] * x[3] + x[4] * x[4] > 0.0:
+        x[3:6] += vehicle.mean_wind_N
     return x
 
 
