@@ -190,3 +190,32 @@ def test_hover_forward_hover_in_a_5_m_s_wind_from_any_direction(vehicle, tables,
     air = np.array(x[3:6]) - np.array(wind)
     assert np.linalg.norm(air) == pytest.approx(5.0, abs=0.5)  # ... in the moving air
     assert abs(-x[2] - 100.0) < 1.0
+
+
+def test_a_ramp_down_to_hover_starts_the_back_transition_at_once(vehicle, tables):
+    """A schedule ramping from cruise to hover (18 -> 0 m/s in 15 s) starts the back transition
+    as the ramp starts: the reference goes from 18 m/s to v_back (17) and on down the transit
+    branch, never below v_back on the wing-borne branch first.  Before, it followed the ramp down
+    to v_hi (the wing-borne branch's stall edge: the wing stalled there in moderate turbulence)
+    and climbed back to v_back for the transit, which then began 2 m/s behind its reference."""
+    ctrl = tc.TailsitterController(vehicle, Schedule([[0, 18], [40, 18], [55, 0], [100, 0]]), Schedule(100.0),
+                                   Schedule(0.0), PHYS_HZ, 250)
+    ctrl.v_ref, ctrl.mode, ctrl.v_air = 18.0, 0, 18.0
+    dt, t, before, t_transit = 0.004, 40.0, [], None
+    while t < 70.0:
+        ctrl._advance_speed(t, dt)
+        ctrl.v_air = ctrl.v_ref
+        if ctrl.mode == 2 and t_transit is None:
+            t_transit = t
+        if t_transit is None:
+            before.append(ctrl.v_ref)
+        t += dt
+    assert min(before) >= ctrl.v_back - 1e-9 and t_transit < 41.5
+    assert ctrl.v_ref == 0.0 and ctrl.mode == 0
+    # a cruise-speed change inside the wing-borne branch is no back transition
+    ctrl2 = tc.TailsitterController(vehicle, Schedule([[0, 18], [5, 14]]), Schedule(100.0), Schedule(0.0),
+                                    PHYS_HZ, 250)
+    ctrl2.v_ref, ctrl2.mode, ctrl2.v_air = 18.0, 0, 18.0
+    for k in range(2500):
+        ctrl2._advance_speed(k * dt, dt)
+    assert ctrl2.mode == 0 and ctrl2.v_ref == pytest.approx(14.0)

@@ -35,6 +35,14 @@ class Schedule:
         k = bisect.bisect_right(ts, t_s)
         return vs[k - 1] + (vs[k] - vs[k - 1]) * (t_s - ts[k - 1]) / (ts[k] - ts[k - 1])
 
+    def segment_end(self, t_s: float) -> float:
+        """The value the schedule is moving to at ``t_s``: the end of the segment ``t_s`` is in
+        (the value itself before the first and after the last time)."""
+        ts = self._t
+        if t_s < ts[0] or t_s >= ts[-1]:
+            return self.value(t_s)
+        return self._v[bisect.bisect_right(ts, t_s)]
+
     @property
     def final(self) -> float:
         return self._v[-1]
@@ -51,6 +59,9 @@ class Live:
         self.v = float(v)
 
     def value(self, t_s: float) -> float:
+        return self.v
+
+    def segment_end(self, t_s: float) -> float:
         return self.v
 
     @property

@@ -444,6 +444,17 @@ class TailsitterController:
             v = self.v_hi if v >= self.switch else self.v_lo
         return v
 
+    def _ramping_to_hover(self, t: float) -> bool:
+        """The scheduled speed ramps down to the hover side of the transit band (its segment ends
+        at or below ``v_lo``): the back transition starts now.  Without this look-ahead a ramp
+        (18 -> 0 m/s in 15 s) first pulled the reference down to ``v_hi``, the wing-borne
+        branch's stall edge, while the schedule crossed the band's upper half, and then back up
+        to ``v_back`` for the transit: in moderate turbulence the wing stalled at 12 m/s (stall
+        margin -7.7 deg, 2.3 m lost) and the transit began 2 m/s behind its reference (5.9 m
+        lost, tests/test_turbulence.py).  A live setpoint (a guidance layer) has no segments."""
+        end = self.speed_s.segment_end(t)
+        return end <= self.v_lo < self.speed_s.value(t)
+
     def _advance_speed(self, t: float, dt: float) -> None:
         vt = self._target_speed(t)
         v = self.v_ref
@@ -474,7 +485,7 @@ class TailsitterController:
                 v = self.v_lo
                 self.mode = 1
         elif vt < v:
-            if vt <= self.v_lo and v > self.v_lo:
+            if (vt <= self.v_lo or self._ramping_to_hover(t)) and v > self.v_lo:
                 self.mode = 3 if v != self.v_back else 2
             else:
                 v = max(v - self.dec * dt, vt)
