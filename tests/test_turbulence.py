@@ -165,6 +165,77 @@ def test_tailsitter_hover_forward_hover_in_moderate_turbulence_meets_its_criteri
     assert res.summary["source"]["altitude_lost_m"] <= 5.0
 
 
+@pytest.mark.parametrize("wind_from_deg", [0, 45, 90, 135, 180, 225, 270, 315])
+def test_tailsitter_hover_forward_hover_in_8_m_s_of_wind_and_moderate_turbulence(tmp_path, wind_from_deg):
+    """Issue 22: the hover-forward-hover in moderate turbulence and 8 m/s of wind from each of 8
+    directions meets its scenario's criteria (no fall, at most 5 m lost and 10 m off the altitude
+    setpoint).  Before the back transition started with the ramp (TailsitterController.
+    _ramping_to_hover) a cross wind from the east fell from 100 m and one from the west lost 27 m."""
+    from sitl.scenario import load_scenario
+    root = Path(__file__).resolve().parents[1]
+    a = math.radians(wind_from_deg)
+    sc = load_scenario(root / "missions" / "tailsitter_hover_forward_hover.toml",
+                       {"environment.wind_ned_m_s": [-8.0 * math.cos(a), -8.0 * math.sin(a), 0.0],
+                        "environment.turbulence": {"intensity": "moderate"}})
+    res = run_scenario(sc, tmp_path)
+    assert res.exit_code == 0, res.message
+    assert res.summary["source"]["max_altitude_error_m"] <= 10.0
+    assert res.summary["source"]["altitude_lost_m"] <= 5.0
+
+
+def test_the_criteria_follow_the_weather():
+    """[criteria] per weather (issue 22): Table 2 (time, ground distance, energy) is judged in calm
+    air only; in turbulence the altitude bound is 5 m (light) and 10 m (moderate), and severe
+    turbulence judges no altitude (the run must complete: no fall)."""
+    from sitl.scenario import load_scenario
+    root = Path(__file__).resolve().parents[1]
+    for name in ("tiltwing_transition_0_30.toml", "tiltwing_transition_30_0.toml"):
+        path = root / "missions" / name
+        calm = load_scenario(path).criteria
+        assert (calm.max_altitude_error_m, calm.paper_tolerance, calm.require_transition) == (3.0, 0.30, True)
+        wind = load_scenario(path, {"environment.wind_ned_m_s": [0.0, 5.0, 0.0]}).criteria
+        assert (wind.max_altitude_error_m, wind.paper_tolerance) == (3.0, None)
+        for intensity, limit in (("light", 5.0), ("moderate", 10.0), ("severe", None)):
+            c = load_scenario(path, {"environment.turbulence": {"intensity": intensity}}).criteria
+            assert (c.max_altitude_error_m, c.paper_tolerance, c.require_transition) == (limit, None, True)
+    ts = root / "missions" / "tailsitter_hover_forward_hover.toml"
+    c = load_scenario(ts, {"environment.turbulence": {"intensity": "light"}}).criteria
+    assert (c.max_altitude_error_m, c.max_altitude_lost_m) == (5.0, 5.0)
+    c = load_scenario(ts, {"environment.turbulence": {"intensity": "moderate"}}).criteria
+    assert (c.max_altitude_error_m, c.max_altitude_lost_m) == (10.0, 5.0)
+    with pytest.raises(ConfigError) as e:
+        load_scenario(ts, {"criteria.calm_air_only": ["max_speed"]})
+    assert "criteria.calm_air_only" in str(e.value)
+    with pytest.raises(ConfigError) as e:
+        load_scenario(ts, {"criteria.light": {"paper_tolerance": 0.3}})
+    assert "criteria.paper_tolerance" in str(e.value)        # still a tilt-wing criterion only
+
+
+@pytest.mark.parametrize("name, speed, hover", [("tiltwing", 30.0, False), ("tiltwing", 0.0, False),
+                                               ("tailsitter", 18.0, False), ("tailsitter", 0.0, True)])
+def test_a_run_from_trim_starts_on_the_trim_in_the_air(tmp_path, name, speed, hover):
+    """The trims are air-relative: started from a trim in a steady wind the vehicle moves with the
+    air at the trim's airspeed, no sideslip (the tailsitter's hover holds its ground position).
+    Before, a tilt-wing at 30 m/s in an 8 m/s quartering head wind began at 36 m/s of airspeed and
+    9 deg of sideslip, and hovering in an 8 m/s head wind at 8 m/s of airspeed (its transition
+    then began part-way through the corridor, past the low-speed band)."""
+    from sitl.runner import build
+    from sitl.scenario import parse_scenario
+    wind = np.array([-5.657, -5.657, 0.0])
+    sc = parse_scenario({"vehicle": name, "duration_s": 1.0, "environment": {"wind_ned_m_s": wind.tolist()},
+                         "initial": {"position_ned_m": [0.0, 0.0, -100.0], "from_trim": True},
+                         "controller": {"kind": "builtin", "speed_m_s": speed, "altitude_m": 100.0}},
+                        tmp_path / "s.toml")
+    _, x, _ = build(sc)
+    ground = np.array(x[3:6])
+    air = ground - wind
+    if hover:
+        assert np.linalg.norm(ground) < 1e-9
+    else:
+        assert np.linalg.norm(air) == pytest.approx(speed, abs=1e-6)
+        assert abs(air[1]) < 1e-6                        # heading north: no sideslip
+
+
 B = 1.0                 # wingspan, m
 
 
