@@ -10,6 +10,8 @@ script replaces what is between with what it measures here, and leaves everythin
   ``bench/missions_campaign.py --md FILE`` wrote (``--px4 FILE`` once per campaign);
 * ``builtin_summary`` (README) and ``builtin_results`` (docs/autopilot.md): the same for the
   built-in autopilot (``bench/missions_campaign.py --autopilot builtin --md FILE``, ``--builtin FILE``);
+* ``weather`` (docs/controller.md): the built-in controller in wind and turbulence, the tables
+  ``bench/bench_weather.py --md FILE`` wrote (``--weather FILE``, once per table);
 * ``lockstep`` (docs/px4.md): the output of ``bench/bench_px4_lockstep.py`` (``--lockstep FILE``);
 * ``sweep`` (docs/ci.md): ``bench/bench_sweep.py``'s output and a sweep's ``summary.md`` (``--sweep FILE``);
 * ``ardupilot_results``, ``ardupilot_lockstep`` (docs/ardupilot.md): ``bench/missions_campaign.py
@@ -172,6 +174,8 @@ def main() -> int:
     ap.add_argument("--lockstep", type=Path, help="the output of bench/bench_px4_lockstep.py")
     ap.add_argument("--sweep", type=Path, action="append", default=[],
                     help="the output of bench/bench_sweep.py, a sweep's summary.md (docs/ci.md)")
+    ap.add_argument("--weather", type=Path, action="append", default=[],
+                    help="a table from bench/bench_weather.py --md (docs/controller.md)")
     ap.add_argument("--no-runs", action="store_true", help="leave the quick start and built-in blocks alone")
     ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a block would change")
     args = ap.parse_args()
@@ -194,6 +198,8 @@ def main() -> int:
         blocks["docs/ardupilot.md"]["ardupilot_lockstep"] = "\n\n".join(lockstep(f) for f in args.ardupilot_lockstep)
     if args.lockstep:
         blocks["docs/px4.md"]["lockstep"] = lockstep(args.lockstep)
+    if args.weather:
+        blocks["docs/controller.md"]["weather"] = "\n\n".join(f.read_text().rstrip("\n") for f in args.weather)
     if args.sweep:
         blocks["docs/ci.md"]["sweep"] = "\n\n".join(lockstep(f) if f.suffix != ".md" else sweep_summary(f)
                                                     for f in args.sweep)
