@@ -13,6 +13,12 @@ script replaces what is between with what it measures here, and leaves everythin
 * ``lockstep`` (docs/px4.md and docs/benchmarks.md): the output of ``bench/bench_px4_lockstep.py``
   (``--lockstep FILE``);
 * ``fuzz`` (docs/benchmarks.md): the output of ``bench/bench_fuzz.py`` (``--fuzz FILE``);
+* ``weather`` (docs/controller.md): the built-in controller in wind and turbulence, the tables
+  ``bench/bench_weather.py --md FILE`` wrote (``--weather FILE``, once per table);
+* ``px4_trims`` (docs/px4.md): the PX4 airframes' level trims and stall margins (``sitl.px4.derive``),
+  run now; ``px4_weather`` (there): ``bench/missions_campaign.py --wind/--turbulence --md FILE``
+  (``--px4-weather FILE``); ``ardupilot_weather`` (docs/ardupilot.md): the same with ArduPilot
+  (``--ardupilot-weather FILE``);
 * ``sweep`` (docs/ci.md): ``bench/bench_sweep.py``'s output and a sweep's ``summary.md`` (``--sweep FILE``);
 * ``ardupilot_results``, ``ardupilot_lockstep`` (docs/ardupilot.md): ``bench/missions_campaign.py
   --autopilot ardupilot --md FILE`` (``--ardupilot FILE``) and ``bench/bench_ardupilot_lockstep.py``'s
@@ -193,6 +199,8 @@ def main() -> int:
     ap.add_argument("--fuzz", type=Path, help="the output of bench/bench_fuzz.py (docs/benchmarks.md)")
     ap.add_argument("--sweep", type=Path, action="append", default=[],
                     help="the output of bench/bench_sweep.py, a sweep's summary.md (docs/ci.md)")
+    ap.add_argument("--weather", type=Path, action="append", default=[],
+                    help="a table from bench/bench_weather.py --md (docs/controller.md)")
     ap.add_argument("--no-runs", action="store_true", help="leave the quick start and built-in blocks alone")
     ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a block would change")
     args = ap.parse_args()
@@ -222,6 +230,8 @@ def main() -> int:
         blocks["docs/px4.md"]["lockstep"] = blocks["docs/benchmarks.md"]["lockstep"] = lockstep(args.lockstep)
     if args.fuzz:
         blocks["docs/benchmarks.md"]["fuzz"] = lockstep(args.fuzz)
+    if args.weather:
+        blocks["docs/controller.md"]["weather"] = "\n\n".join(f.read_text().rstrip("\n") for f in args.weather)
     if args.sweep:
         blocks["docs/ci.md"]["sweep"] = "\n\n".join(lockstep(f) if f.suffix != ".md" else sweep_summary(f)
                                                     for f in args.sweep)
