@@ -278,8 +278,8 @@ def _write_corridor(vehicle: Vehicle, source, out: Path) -> None:
         f.writelines(",".join(f"{v:.10g}" for v in r) + "\n" for r in rows)
 
 
-RUN_OUTPUTS = ("log.csv", "summary.json", "corridor.csv", "error.log")
 ERROR_LOG = "error.log"
+RUN_OUTPUTS = ("log.csv", "summary.json", "corridor.csv", ERROR_LOG)
 
 
 def ardupilot_source(vehicle: Vehicle, sc: Scenario):
