@@ -11,7 +11,7 @@ import math
 import pytest
 
 from sitl.autopilot.guidance import FW, IN_AIR, MC, TO_MC, Airframe, Guidance, Land, Loiter, NavState, \
-    _BackTransitionAt, wrap
+    BackTransitionAt, wrap
 from sitl.autopilot.params import ParamTable
 
 
@@ -101,7 +101,7 @@ def test_the_back_transition_starts_its_stopping_distance_before_the_point(decel
     it (the distance a constant deceleration stops in), within the distance of one step."""
     g = _guidance(VT_B_DEC_MSS=decel)
     v = 18.0
-    task = _BackTransitionAt(600.0, 0.0, 30.0)
+    task = BackTransitionAt(600.0, 0.0, 30.0)
     for k in range(2000):
         n = k * v * g.period_s
         task.step(g, _st(n=n, vn=v, airspeed=v, t=k * g.period_s))
@@ -191,14 +191,32 @@ def _queued(items, vtol=MC):
 def test_a_waypoints_acceptance_radius_is_its_param2_not_its_hold_time(hold_s, radius_m):
     """MAV_CMD_NAV_WAYPOINT: param1 the hold time (s), param2 the acceptance radius (m): a hovering
     vehicle at rest is at the waypoint inside param2, not outside it, whatever param1."""
-    (goto,) = _queued([(0, 16, 0.0, 0.0, 30.0, hold_s, radius_m)])
+    goto = _queued([(0, 16, 0.0, 0.0, 30.0, hold_s, radius_m)])[0]
     g = _guidance(MC)
     for d, inside in ((0.9 * radius_m, True), (1.1 * radius_m, False)):
         assert goto.step(g, _st(n=-d, h=30.0, airspeed=0.0)) is inside, (d, radius_m)
 
 
+@pytest.mark.parametrize("vtol", [MC, FW])
+def test_a_waypoints_hold_time_is_kept_in_hover_and_ignored_wing_borne(vtol):
+    """NAV_WAYPOINT param1: the time to stay at the waypoint in hover, ignored by fixed wing (MAVLink's
+    common.xml; PX4): after arriving the hovering vehicle is not done until param1 s have passed."""
+    tasks = _queued([(0, 16, 0.0, 0.0, 30.0, 5.0, 3.0)], vtol=vtol)
+    assert len(tasks) == 2
+    hold, g = tasks[1], _guidance(vtol)
+    at = dict(n=0.0, h=30.0, airspeed=0.0 if vtol == MC else 20.0)
+    if vtol == FW:
+        assert hold.step(g, _st(t=0.0, **at))
+        return
+    assert not hold.step(g, _st(t=10.0, **at))           # arrives
+    assert not hold.step(g, _st(t=14.9, **at))
+    assert hold.step(g, _st(t=15.0, **at))
+    assert len(_queued([(0, 16, 0.0, 0.0, 30.0, 0.0, 3.0)])) == 1      # no hold: no task
+    assert len(_queued([(0, 16, 0.0, 0.0, 30.0, math.nan, 3.0)])) == 1
+
+
 def test_a_waypoint_without_param2_is_accepted_within_nav_acc_rad():
-    (goto,) = _queued([(0, 16, 0.0, 0.0, 30.0, 5.0, 0.0)])
+    goto = _queued([(0, 16, 0.0, 0.0, 30.0, 5.0, 0.0)])[0]
     g = _guidance(MC)
     r = g.params["NAV_ACC_RAD"]
     assert goto.step(g, _st(n=-0.9 * r, airspeed=0.0)) and not goto.step(g, _st(n=-1.1 * r, airspeed=0.0))

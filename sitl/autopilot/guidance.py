@@ -254,19 +254,24 @@ class Goto(Task):
 @dataclass
 class Loiter(Task):
     """Loiter at ``(n, e, alt_m)``: a circle of ``radius_m`` (> 0 clockwise) in fixed-wing flight,
-    the point in hover; for ``time_s`` after arriving, ``turns`` circles, or (both None) for ever."""
+    the point in hover; for ``time_s`` after arriving, ``turns`` circles, or (both None) for ever.
+    ``hover_only``: a waypoint's hold, which PX4 keeps in hover and ignores wing-borne (MAVLink's
+    NAV_WAYPOINT param1: "ignored by fixed wing")."""
     n: float
     e: float
     alt_m: float
     radius_m: float = 0.0
     time_s: float | None = None
     turns: float | None = None
+    hover_only: bool = False
     name: str = "loiter"
     t_arrive: float | None = None
     angle: float = 0.0
     _phi_prev: float | None = None
 
     def step(self, g, st):
+        if self.hover_only and g.vtol in (FW, TO_FW):
+            return True
         if g.vtol in (FW, TO_FW):
             r = self.radius_m or g.params["NAV_LOITER_RAD"]
             rho = max(abs(r), g.turn_radius(st))
@@ -665,7 +670,7 @@ class Guidance:
         tasks.append(Climb(alt))
         fw = self.vtol in (FW, TO_FW)
         if fw:
-            tasks.append(_BackTransitionAt(hn, he, alt))
+            tasks.append(BackTransitionAt(hn, he, alt))
         tasks.append(Goto(hn, he, alt, acc_m=2.0))
         tasks.append(Land(hn, he))
         self.tasks = tasks
@@ -894,7 +899,7 @@ class HoldHere(Task):
 
 
 @dataclass
-class _BackTransitionAt(Task):
+class BackTransitionAt(Task):
     """Fly to ``(n, e)`` wing-borne and back-transition so as to stop over it: home on the point
     (course = its bearing) and start the back transition ``d_stop = V^2 / (2 VT_B_DEC_MSS)`` before
     it once the course points at it (within 30 deg); closer than that and not pointing at it, or

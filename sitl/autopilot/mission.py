@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from ..missions.plan import (DO_CHANGE_SPEED, DO_LAND_START, DO_VTOL_TRANSITION, NAV_LAND, NAV_LOITER_TIME,
                              NAV_LOITER_TO_ALT, NAV_LOITER_TURNS, NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH,
                              NAV_TAKEOFF, NAV_VTOL_LAND, NAV_VTOL_TAKEOFF, NAV_WAYPOINT)
-from .guidance import FW, MC, TO_FW, Climb, Goto, Land, Loiter, Task, Transition, _BackTransitionAt
+from .guidance import FW, MC, TO_FW, Climb, Goto, Land, Loiter, Task, Transition, BackTransitionAt
 
 SUPPORTED = {NAV_WAYPOINT: "NAV_WAYPOINT", NAV_LOITER_UNLIM: "NAV_LOITER_UNLIM", NAV_LOITER_TURNS: "NAV_LOITER_TURNS",
              NAV_LOITER_TIME: "NAV_LOITER_TIME", NAV_LOITER_TO_ALT: "NAV_LOITER_TO_ALT",
@@ -197,8 +197,11 @@ class MissionRunner:
             # the leg is the line from the previous waypoint (PX4's too), not from where the
             # vehicle was when it accepted that one (an early turn would tilt every leg)
             origin, self.last_wp = self.last_wp, (n, e)
-            return [Goto(n, e, h0 + alt, acc_m=it.param2 if it.param2 > 0 else 0.0,
-                         next_ne=self._next_position(it.seq), origin=origin)]
+            tasks = [Goto(n, e, h0 + alt, acc_m=it.param2 if it.param2 > 0 else 0.0,
+                          next_ne=self._next_position(it.seq), origin=origin)]
+            if it.param1 > 0.0:         # the hold time (NaN, 0: none), in hover only, as PX4
+                tasks.append(Loiter(n, e, h0 + alt, time_s=it.param1, hover_only=True))
+            return tasks
         if c in (NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_LOITER_TURNS, NAV_LOITER_TO_ALT):
             n, e, alt = self._pos(it)
             radius = {NAV_LOITER_UNLIM: it.param3, NAV_LOITER_TIME: it.param3, NAV_LOITER_TURNS: it.param3,
@@ -211,7 +214,7 @@ class MissionRunner:
             n, e, _ = self._pos(it)
             tasks = []
             if g.vtol in (FW, TO_FW):
-                tasks.append(_BackTransitionAt(n, e, g.alt_hold))
+                tasks.append(BackTransitionAt(n, e, g.alt_hold))
             tasks += [Goto(n, e, g.alt_hold, acc_m=1.0), Land(n, e)]
             return tasks
         if c == NAV_RETURN_TO_LAUNCH:
