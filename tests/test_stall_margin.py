@@ -12,6 +12,7 @@ import pytest
 
 from vehicle_models import load_vehicle
 from vehicle_models import state as S
+from vehicle_models.aero import SEG_SSTALL
 from vehicle_models.tiltwing import C_ASTALL, C_GROUP, C_KAP1, load_naca_table, stall_angle_rad
 
 
@@ -32,7 +33,7 @@ def _margins_deg(v, alpha_deg: float, speed_m_s: float, actuators: dict[str, flo
 def test_tailsitter_margin_is_its_stall_angle_less_the_angle_of_attack(alpha_deg):
     v = load_vehicle("tailsitter")
     seg = v.params[1]
-    a_stall = math.degrees(math.asin(seg[0, 14]))            # aero.SEG_SSTALL, 14 deg in the vehicle file
+    a_stall = math.degrees(math.asin(seg[0, SEG_SSTALL]))    # 14 deg in the vehicle file
     assert a_stall == pytest.approx(14.0, abs=0.01)
     a_w = min(abs(alpha_deg), 180.0 - abs(alpha_deg))        # the nearest chord direction (reversed flow)
     for speed in (8.0, 20.0):
