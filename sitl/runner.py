@@ -385,7 +385,7 @@ def run_scenario(sc: Scenario, out_dir: str | Path, progress: bool = False,
         from .disturbances.faults import FaultSchedule
         faults = FaultSchedule(sc.faults, vehicle)
         source.fault_schedule = faults          # a ground station's INJECT_FAILURE reaches the physics
-    columns = (BASE_COLUMNS + [a.column for a in vehicle.actuators] + vehicle.rate_columns()
+    columns = (BASE_COLUMNS + [a.column for a in vehicle.actuators] + vehicle.rate_columns() + vehicle.foot_columns()
                + [f"cmd_{a.name}" for a in vehicle.actuators] + extra
                + (["wind_n_m_s", "wind_e_m_s", "wind_d_m_s"] if wind is not None else [])
                + (["gust_p_rad_s", "gust_q_rad_s", "gust_r_rad_s"] if wind is not None and wind.angular else []))

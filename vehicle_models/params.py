@@ -3,6 +3,8 @@
 Each parameter is an inline table ``key_<unit> = { value = ..., source = "..." }``.  The unit
 suffix is checked against ``UNITS``; ``_nd`` marks a non-dimensional number.  Tables without
 ``value`` are sections.  Keys starting with ``_`` hold free text (notes) and are not parameters.
+Plain strings (a choice, a name) and booleans (a flag, e.g. a contact point's ``foot = true``)
+carry no unit.
 """
 from __future__ import annotations
 
@@ -44,7 +46,7 @@ def _flatten(path: Path, table: dict, prefix: str, out: dict[str, Any]) -> None:
         elif isinstance(val, list) and val and all(isinstance(v, dict) for v in val):
             for i, item in enumerate(val):
                 _flatten(path, item, f"{full}[{i}].", out)
-        elif isinstance(val, str):  # a choice or a name, not a quantity
+        elif isinstance(val, (str, bool)):  # a choice, a name or a flag, not a quantity
             out[full] = val
         else:
             raise ConfigError(path, full, "an inline table { value = ..., source = \"...\" }")
@@ -88,6 +90,15 @@ class ParamReader:
         v = self._get(key)
         if not isinstance(v, str):
             raise ConfigError(self.path, key, "a string")
+        return v
+
+    def flag(self, key: str, default: bool = False) -> bool:
+        """A ``true``/``false`` key; ``default`` when absent."""
+        if key not in self.values:
+            return default
+        v = self._get(key)
+        if not isinstance(v, bool):
+            raise ConfigError(self.path, key, f"true or false, got {v!r}")
         return v
 
     def count(self, prefix: str) -> int:

@@ -30,7 +30,7 @@ from .atmosphere import RHO0_KG_M3, isa
 from .frames import quat_derivative, rot_b2n, rot_n2b
 from .errors import ConfigError
 from .params import ParamReader
-from .vehicle import Vehicle, read_ardupilot_map, read_control_map
+from .vehicle import Vehicle, read_ardupilot_map, read_contact, read_control_map
 
 DEFAULT_FILE = Path(__file__).with_name("tailsitter.toml")
 
@@ -61,11 +61,14 @@ P_REACH = P_TAU_EL + 2      # largest distance of a contact point from the CG, m
 P_CAP = P_REACH + 1         # battery capacity, mAh
 P_CELLS = P_CAP + 1         # cells in series
 P_RINT = P_CELLS + 1        # pack internal resistance, ohm
-P_N = P_RINT + 1
+P_SIGMA0 = P_RINT + 1       # feet: bristle stiffness, N/m
+P_SIGMA1 = P_SIGMA0 + 1     # feet: bristle damping, N s/m
+P_TAU_B = P_SIGMA1 + 1      # feet: bristle relaxation time constant, s
+P_N = P_TAU_B + 1
 
 # actuator order: motor_left, motor_right, elevon_left, elevon_right
 N_ACT = 4
-NX = S.I_ACT0 + N_ACT
+I_FOOT0 = S.I_ACT0 + N_ACT  # the feet's bristle deflections (north, east per foot) follow the actuators
 
 
 @jit_inline
@@ -166,7 +169,8 @@ def _wrench(x, u, params, dx):
     my -= kd * p[P_KW + 1] * w1
     mz -= kd * p[P_KW + 2] * w2
 
-    c = contact.contact_wrench(x, pts, p[P_REACH], p[P_CK], p[P_CC], p[P_MU], p[P_CT])
+    c = contact.contact_wrench(x, pts, p[P_REACH], p[P_CK], p[P_CC], p[P_MU], p[P_CT],
+                               p[P_SIGMA0], p[P_SIGMA1], p[P_TAU_B], I_FOOT0, dx)
     fx += c[0]
     fy += c[1]
     fz += c[2]
@@ -205,7 +209,8 @@ def derivatives_into(t, x, u, params, dx):
 @jit
 def step_n(x, u, params, dt, n, t0):
     """``n`` RK4 steps of ``dt`` s in place, commands ``u`` held (zero-order hold)."""
-    k1, k2, k3, k4, xt = np.empty(NX), np.empty(NX), np.empty(NX), np.empty(NX), np.empty(NX)
+    nx = x.size
+    k1, k2, k3, k4, xt = np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx)
     for s in range(n):
         t = t0 + s * dt
         derivatives_into(t, x, u, params, k1)
@@ -223,7 +228,7 @@ def outputs(t, x, u, params):
     """The ``state.OUT_*`` quantities at ``(t, x, u)``."""
     p = params[0]
     out = np.zeros(S.OUT_N)
-    scratch = np.empty(NX)
+    scratch = np.empty(x.size)
     fx, fy, fz, _, _, _, _, rho, p_elec, v_batt, i_batt, vx, vy, vz, slip0, slip1 = _wrench(x, u, params, scratch)
     m = p[P_MASS]
     out[S.OUT_SF_B], out[S.OUT_SF_B + 1], out[S.OUT_SF_B + 2] = fx / m, fy / m, fz / m
@@ -305,13 +310,10 @@ class Tailsitter(Vehicle):
         p[P_TAU_S] = r.float("elevons.servo_time_constant_s", 1e-4)
         p[P_CDA:P_CDA + 3] = r.vec("body.drag_area_frd_m2", 3)
         p[P_KW:P_KW + 3] = r.vec("body.rate_damping_frd_Nm_s", 3)
-        k = r.float("contact.stiffness_N_m", 1.0)
-        p[P_CK] = k
-        p[P_CC] = r.float("contact.damping_N_s_m", 0.0)
-        p[P_MU] = r.float("contact.friction_coefficient_nd", 0.0)
-        p[P_CT] = r.float("contact.tangential_damping_N_s_m", 0.0)
-        pts = np.array([r.vec(f"contact.point[{i}].frd_m", 3) for i in range(r.count("contact.point"))])
-        p[P_REACH] = float(np.max(np.linalg.norm(pts, axis=1))) if len(pts) else 0.0
+        cp = read_contact(r)
+        p[P_CK], p[P_CC], p[P_MU], p[P_CT] = cp.k_N_m, cp.c_N_s_m, cp.mu, cp.ct_N_s_m
+        p[P_SIGMA0], p[P_SIGMA1], p[P_TAU_B] = cp.sigma0_N_m, cp.sigma1_N_s_m, cp.tau_s
+        p[P_REACH] = cp.reach_m
         seg = np.array([self._segment(r, i) for i in range(r.count("segment"))])
         for j in range(2):
             taus = {row[aero.SEG_TAU] for row in seg if row[aero.SEG_FLAP] == j}
@@ -330,8 +332,8 @@ class Tailsitter(Vehicle):
         self.control_map = read_control_map(r, act)
         self.ardupilot_map = read_ardupilot_map(r, act)
         r.check_all_used()
-        params = (p, seg, propeller.load_apc_table(), pts)
-        super().__init__(path, act, params, m, pts, k)
+        params = (p, seg, propeller.load_apc_table(), cp.points)
+        super().__init__(path, act, params, m, cp, i_foot0=I_FOOT0)
 
     @staticmethod
     def _segment(r: ParamReader, i: int) -> list[float]:

@@ -85,7 +85,7 @@ from .errors import ConfigError
 from .frames import quat_derivative, rot_b2n, rot_n2b
 from .jit import jit, jit_inline
 from .params import ParamReader
-from .vehicle import Vehicle, read_ardupilot_map, read_control_map
+from .vehicle import Vehicle, read_ardupilot_map, read_contact, read_control_map
 
 DEFAULT_FILE = Path(__file__).with_name("tiltwing.toml")
 NACA_FILE = Path(__file__).with_name("data") / "naca0012_sheldahl_re0.36e6.csv"
@@ -113,12 +113,14 @@ def _slots(*spec):
  P_TW, P_KW, P_WMIN, P_WMAX, P_TC, P_KC, P_CMIN, P_CMAX, P_TS, P_KS, P_TM, P_KM,
  P_V, P_ETA, P_P0, P_KSLIP, P_CDA, P_KDAMP,
  P_CK, P_CC, P_MU, P_CT, P_REACH,
+ P_SIGMA0, P_SIGMA1, P_TAU_B,               # feet: bristle stiffness (N/m), damping (N s/m), relaxation (s)
  P_CAP, P_CELLS, P_RINT,                    # battery capacity (mAh), cells in series, resistance (ohm)
  P_RMW, P_AW, P_RMC, P_AC) = _slots(        # tilt servos: rate limit (rad/s) and acceleration lag (s), wing, canard
     1, 6, 3, 1, 3, 3, 6, 1, 3, 3, 6, 6, 6, 4, 1, 1,
     1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1,
     1, 1, 1, 1, 3, 3,
     1, 1, 1, 1, 1,
+    1, 1, 1,
     1, 1, 1,
     1, 1, 1, 1)
 P_N = _n
@@ -146,7 +148,7 @@ A_WING, A_CANARD, A_FLAP, A_ELEV, A_RUD, A_AIL_L, A_AIL_R, A_M1 = 0, 1, 2, 3, 4,
 N_ACT = 11
 N_RATE = 2                       # tilt rates of the wing and canard servos, after the actuators
 I_RW = S.I_ACT0 + N_ACT
-NX = S.I_ACT0 + N_ACT + N_RATE
+I_FOOT0 = S.I_ACT0 + N_ACT + N_RATE   # the feet's bristle deflections (north, east per foot) follow
 
 
 @jit_inline
@@ -399,7 +401,8 @@ def _wrench(x, u, params, dx):
     my -= rr0 * p[P_KDAMP + 1] * w1
     mz -= rr0 * p[P_KDAMP + 2] * w2
 
-    c6 = contact.contact_wrench(x, pts, p[P_REACH], p[P_CK], p[P_CC], p[P_MU], p[P_CT])
+    c6 = contact.contact_wrench(x, pts, p[P_REACH], p[P_CK], p[P_CC], p[P_MU], p[P_CT],
+                                p[P_SIGMA0], p[P_SIGMA1], p[P_TAU_B], I_FOOT0, dx)
     fx += c6[0]
     fy += c6[1]
     fz += c6[2]
@@ -558,7 +561,8 @@ def derivatives_into(t, x, u, params, dx):
 @jit
 def step_n(x, u, params, dt, n, t0):
     """``n`` RK4 steps of ``dt`` s in place, commands ``u`` held (zero-order hold)."""
-    k1, k2, k3, k4, xt = np.empty(NX), np.empty(NX), np.empty(NX), np.empty(NX), np.empty(NX)
+    nx = x.size
+    k1, k2, k3, k4, xt = np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx)
     for s in range(n):
         t = t0 + s * dt
         derivatives_into(t, x, u, params, k1)
@@ -593,7 +597,7 @@ def outputs(t, x, u, params):
     """The ``state.OUT_*`` quantities at ``(t, x, u)``."""
     p = params[0]
     out = np.zeros(S.OUT_N)
-    scratch = np.empty(NX)
+    scratch = np.empty(x.size)
     _actuators(x, u, p, scratch)
     _, _, _, _, _, _, rho, p_elec, v_batt, i_batt, vx, vy, vz, m_w, m_c = _wrench(x, u, params, scratch)
     # specific force where the IMU sits, the main-body CG (not the composite CG, which moves
@@ -799,12 +803,10 @@ class Tiltwing(Vehicle):
         p[P_KS] = r.float(a + "surface_gain_rad", 0.0, 1.2)
         p[P_CDA:P_CDA + 3] = r.vec("aero.body_drag_area_frd_m2", 3)
         p[P_KDAMP:P_KDAMP + 3] = r.vec("aero.body_rate_damping_frd_Nm_s", 3)
-        p[P_CK] = k = r.float("contact.stiffness_N_m", 1.0)
-        p[P_CC] = r.float("contact.damping_N_s_m", 0.0)
-        p[P_MU] = r.float("contact.friction_coefficient_nd", 0.0)
-        p[P_CT] = r.float("contact.tangential_damping_N_s_m", 0.0)
-        pts = np.array([r.vec(f"contact.point[{i}].frd_m", 3) for i in range(r.count("contact.point"))])
-        p[P_REACH] = float(np.max(np.linalg.norm(pts, axis=1))) if len(pts) else 0.0
+        cp = read_contact(r)
+        p[P_CK], p[P_CC], p[P_MU], p[P_CT] = cp.k_N_m, cp.c_N_s_m, cp.mu, cp.ct_N_s_m
+        p[P_SIGMA0], p[P_SIGMA1], p[P_TAU_B] = cp.sigma0_N_m, cp.sigma1_N_s_m, cp.tau_s
+        p[P_REACH] = cp.reach_m
         naca = load_naca_table()
         pan = self._panels(r, naca, piv_w, piv_c, frd)
         act = (
@@ -819,8 +821,8 @@ class Tiltwing(Vehicle):
         self.control_map = read_control_map(r, act)
         self.ardupilot_map = read_ardupilot_map(r, act)
         r.check_all_used()
-        params = (p, pan, naca, propeller.load_apc_table(), pts)
-        super().__init__(path, act, params, M, pts, k, rate_states=("wing_tilt", "canard_tilt"))
+        params = (p, pan, naca, propeller.load_apc_table(), cp.points)
+        super().__init__(path, act, params, M, cp, rate_states=("wing_tilt", "canard_tilt"), i_foot0=I_FOOT0)
 
     def tilt_rate_targets(self, x: np.ndarray, u: np.ndarray) -> tuple[float, float]:
         """The tilt rates (rad/s) the wing and canard servos are heading for at ``(x, u)``: the

@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from . import state as S
-from .contact import static_sink_m
+from .contact import PT_FOOT, PT_NCOL, static_sink_m
 from .errors import ConfigError
 from .frames import euler_to_quat, rot_b2n
 from .params import ParamReader
@@ -176,6 +176,49 @@ def read_ardupilot_map(r: ParamReader, actuators: Sequence[S.Actuator]) -> Ardup
     return ArdupilotMap(r.str("ardupilot.params"), tuple(outs), board, scripts)
 
 
+@dataclass(frozen=True)
+class ContactParams:
+    """The vehicle file's ``[contact]`` table and its ``[[contact.point]]`` rows (:mod:`.contact`)."""
+    k_N_m: float             # normal spring per point
+    c_N_s_m: float           # normal damper per point
+    mu: float                # friction coefficient
+    ct_N_s_m: float          # regularisation of the airframe points' Coulomb friction
+    sigma0_N_m: float        # feet: bristle stiffness
+    sigma1_N_s_m: float      # feet: bristle damping
+    tau_s: float             # feet: bristle relaxation (overstress, off the ground)
+    points: np.ndarray       # rows r_B (3), foot index (-1: airframe point): contact.PT_*
+    reach_m: float           # largest distance of a point from the CG
+
+
+def read_contact(r: ParamReader) -> ContactParams:
+    """``[contact]``: ``stiffness_N_m``, ``damping_N_s_m``, ``friction_coefficient_nd``,
+    ``tangential_damping_N_s_m`` and, for the feet, ``bristle_stiffness_N_m``,
+    ``bristle_damping_N_s_m`` and ``bristle_time_constant_s`` (at least 1 ms: RK4 stability, see
+    :mod:`.contact`); each ``[[contact.point]]``: ``frd_m`` and optionally ``foot = true`` (a point
+    the vehicle stands on: it sticks; the others slide with regularised friction)."""
+    k = r.float("contact.stiffness_N_m", 1.0)
+    c = r.float("contact.damping_N_s_m", 0.0)
+    mu = r.float("contact.friction_coefficient_nd", 0.0)
+    ct = r.float("contact.tangential_damping_N_s_m", 0.0)
+    n = r.count("contact.point")
+    pts = np.zeros((n, PT_NCOL))
+    feet = 0
+    for i in range(n):
+        pts[i, :3] = r.vec(f"contact.point[{i}].frd_m", 3)
+        pts[i, PT_FOOT] = -1.0
+        if r.flag(f"contact.point[{i}].foot"):
+            pts[i, PT_FOOT] = feet
+            feet += 1
+    if feet:
+        s0 = r.float("contact.bristle_stiffness_N_m", 1.0)
+        s1 = r.float("contact.bristle_damping_N_s_m", 0.0)
+        tau = r.float("contact.bristle_time_constant_s", 1e-3, 1.0)
+    else:       # no feet: the bristle keys are not needed (check_all_used reports them if given)
+        s0, s1, tau = 1.0, 0.0, 1.0
+    reach = float(np.max(np.linalg.norm(pts[:, :3], axis=1))) if n else 0.0
+    return ContactParams(k, c, mu, ct, s0, s1, tau, pts, reach)
+
+
 class Vehicle:
     """Base class; a subclass sets the jitted functions and builds ``params`` from its file."""
 
@@ -189,18 +232,25 @@ class Vehicle:
     outputs_impl: Callable
 
     def __init__(self, path: Path, actuators: Sequence[S.Actuator], params: tuple,
-                 mass_kg: float, contact_points_B: np.ndarray, contact_k_N_m: float,
-                 rate_states: Sequence[str] = ()):
+                 mass_kg: float, contact: ContactParams, rate_states: Sequence[str] = (),
+                 i_foot0: int | None = None):
         """``rate_states``: actuators whose rate is a state too (servos that move mass, with a finite
-        acceleration), in the order their rates follow the actuator states, rad/s."""
+        acceleration), in the order their rates follow the actuator states, rad/s.  The feet's
+        bristle deflections (north, east, m) follow them, from ``i_foot0`` (the index the vehicle's
+        compiled code uses, checked here)."""
         self.path = Path(path)
         self.actuators = tuple(actuators)
         self.rate_states = tuple(rate_states)
         self.params = params
         self.mass_kg = mass_kg
-        self.contact_points_B = contact_points_B
-        self.contact_k_N_m = contact_k_N_m
-        self.n_states = S.n_states(len(self.actuators)) + len(self.rate_states)
+        self.contact_points_B = np.ascontiguousarray(contact.points[:, :3])
+        self.contact_k_N_m = contact.k_N_m
+        #: indices (rows of contact_points_B) of the feet, in the order of their bristle states
+        self.feet = tuple(int(i) for i in np.flatnonzero(contact.points[:, PT_FOOT] >= 0))
+        self.i_foot0 = S.n_states(len(self.actuators)) + len(self.rate_states)
+        if i_foot0 is not None and i_foot0 != self.i_foot0:
+            raise ValueError(f"{type(self).__name__}: foot states at {self.i_foot0}, compiled for {i_foot0}")
+        self.n_states = self.i_foot0 + 2 * len(self.feet)
         self.set_environment(Environment())
 
     # --- environment -----------------------------------------------------------------------
@@ -237,14 +287,24 @@ class Vehicle:
         return u
 
     def steady_actuator_states(self, u: np.ndarray) -> np.ndarray:
-        """Physical actuator states that commands ``u`` settle to, then the servo rates (0): the
-        state vector from ``state.I_ACT0`` on."""
+        """Physical actuator states that commands ``u`` settle to, then the servo rates (0), then the
+        feet's bristle deflections (0, relaxed): the state vector from ``state.I_ACT0`` on."""
         return np.array([a.scale * min(max(c, a.cmd_min), a.cmd_max)
-                         for a, c in zip(self.actuators, u)] + [0.0] * len(self.rate_states))
+                         for a, c in zip(self.actuators, u)]
+                        + [0.0] * (len(self.rate_states) + 2 * len(self.feet)))
+
+    @property
+    def foot_states(self) -> slice:
+        """The feet's bristle deflections in ``x``: foot ``j`` north at ``2 j``, east at ``2 j + 1``, m."""
+        return slice(self.i_foot0, self.n_states)
 
     def rate_columns(self) -> list[str]:
         """Log column names of the servo rate states."""
         return [f"rate_{name}_rad_s" for name in self.rate_states]
+
+    def foot_columns(self) -> list[str]:
+        """Log column names of the feet's bristle deflections (after the rate states)."""
+        return [f"foot{j}_stick_{axis}_m" for j in range(len(self.feet)) for axis in ("n", "e")]
 
     # --- physics ---------------------------------------------------------------------------
     def derivatives(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -271,8 +331,8 @@ class Vehicle:
         x[S.VEL] = velocity_N
         x[S.QUAT] = q_NB
         x[S.RATE] = rates_B
-        if actuator_states is not None:
-            x[S.I_ACT0:] = actuator_states
+        if actuator_states is not None:     # the feet's deflections may be left out (relaxed)
+            x[S.I_ACT0:S.I_ACT0 + len(actuator_states)] = actuator_states
         if on_ground:
             self.place_on_ground(x)
         return x
@@ -297,6 +357,7 @@ class Vehicle:
         x[2] = -lowest + static_sink_m(self.mass_kg, self.gravity_m_s2, self.contact_k_N_m, n_touch)
         x[S.VEL] = 0.0
         x[S.RATE] = 0.0
+        x[self.foot_states] = 0.0           # relaxed bristles: the feet stand where they touched
         u = np.array([s / a.scale if a.scale else 0.0 for s, a in zip(x[S.I_ACT0:], self.actuators)])
         d0 = float(x[2])
 
@@ -321,5 +382,5 @@ class Vehicle:
     def state_names(self) -> list[str]:
         return (["north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
                  "qw", "qx", "qy", "qz", "p_rad_s", "q_rad_s", "r_rad_s", "charge_used_mAh", "energy_J"]
-                + [a.column for a in self.actuators] + self.rate_columns())
+                + [a.column for a in self.actuators] + self.rate_columns() + self.foot_columns())
 

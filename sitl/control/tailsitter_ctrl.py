@@ -230,6 +230,7 @@ def error_model(vehicle, speed: float, theta: float, u0: np.ndarray, altitude_m:
                 gamma: float = 0.0):
     """``A (16x16), B (16x4)`` of the error dynamics (module doc) about a corridor point."""
     scale = _scales(vehicle)
+    act = slice(S.I_ACT0, S.I_ACT0 + len(scale))   # the actuators; the feet's states (in the air: relaxed, 0) follow
     x0 = _trim_state(vehicle, speed, theta, u0, altitude_m, gamma)
     q_ref = x0[S.QUAT].copy()
     q_inv = q_ref * np.array([1.0, -1.0, -1.0, -1.0])
@@ -242,10 +243,10 @@ def error_model(vehicle, speed: float, theta: float, u0: np.ndarray, altitude_m:
         h = 0.5 * e[6:9]
         x[S.QUAT] = quat_mul(q_ref, np.array([math.sqrt(max(1.0 - h @ h, 0.0)), h[0], h[1], h[2]]))
         x[S.RATE] = e[9:12]
-        x[S.I_ACT0:] = scale * (u0 + e[12:16])
+        x[act] = scale * (u0 + e[12:16])
         d = vehicle.derivatives(0.0, x, u0 + du)
         qd = quat_mul(q_inv, d[S.QUAT])
-        return np.r_[d[S.POS] - v_ref, d[S.VEL], 2.0 * qd[1:4], d[S.RATE], d[S.I_ACT0:] / scale]
+        return np.r_[d[S.POS] - v_ref, d[S.VEL], 2.0 * qd[1:4], d[S.RATE], d[act] / scale]
 
     return jacobians(f, np.zeros(NE), np.zeros(NU), dx=1e-6, du=1e-6)
 

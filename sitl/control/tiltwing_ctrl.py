@@ -343,7 +343,7 @@ def reduced_model(vehicle, x0: np.ndarray, u0: np.ndarray, theta0: float):
         u = T_U @ v
         # the design model's tilt servos are the paper's first order: each rate state at the rate
         # the servo is heading for (its own lag, 0.05 s, is far outside the loop's bandwidth)
-        x[a0 + na:] = vehicle.tilt_rate_targets(x, u)
+        x[a0 + na:a0 + na + 2] = vehicle.tilt_rate_targets(x, u)      # the feet's states after: 0 (in the air)
         f(0.0, x, u, params, dx)
         out = np.empty(21)
         w = z[3:6]
