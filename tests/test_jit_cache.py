@@ -16,7 +16,8 @@ PROBE = """
 import numpy as np
 from vehicle_models.contact import contact_wrench
 x = np.zeros(20); x[2] = 0.05; x[6] = 1.0
-print(repr(contact_wrench(x, np.array([[0.0, 0.0, 0.1]]), 1.0, 1000.0, 10.0, 0.5, 1.0)[2]))
+print(repr(contact_wrench(x, np.array([[0.0, 0.0, 0.1, 0.0]]), 1.0, 1000.0, 10.0, 0.5, 1.0,
+                          1000.0, 10.0, 0.002, 18, np.zeros(20))[2]))
 """
 
 

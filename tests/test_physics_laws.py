@@ -35,13 +35,15 @@ def test_a_spinning_rotor_twists_the_body_the_other_way():
         assert np.sign(wdot[0]) == -np.sign(spin), (motor, spin, wdot, names)
 
 
+@pytest.mark.parametrize("foot", [-1.0, 0.0])     # an airframe point (regularised friction), a foot (bristle)
 @pytest.mark.parametrize("v_n, v_e", [(1.0, 0.0), (0.0, -1.0), (-0.6, 0.8)])
-def test_ground_friction_opposes_the_sliding_velocity(v_n, v_e):
-    x = np.zeros(S.n_states(0))
+def test_ground_friction_opposes_the_sliding_velocity(v_n, v_e, foot):
+    x = np.zeros(S.n_states(0) + 2)      # the foot's bristle (relaxed) after the state
     x[2] = 0.01                          # 1 cm into the ground
     x[S.I_Q0] = 1.0
     x[3], x[4] = v_n, v_e
-    fx, fy, fz, _, _, _ = contact_wrench(x, np.array([[0.0, 0.0, 0.0]]), 1.0, 5000.0, 50.0, 0.5, 20.0)
+    fx, fy, fz, _, _, _ = contact_wrench(x, np.array([[0.0, 0.0, 0.0, foot]]), 1.0, 5000.0, 50.0, 0.5, 20.0,
+                                         5000.0, 20.0, 0.002, S.n_states(0), np.zeros(x.size))
     assert fz < 0.0                                       # pushes up (NED: negative down)
     f_t = np.array([fx, fy])
     v_t = np.array([v_n, v_e])
