@@ -31,6 +31,14 @@ def vehicles():
     return {"tailsitter": Tailsitter(), "tiltwing": Tiltwing()}
 
 
+@pytest.fixture(autouse=True)
+def still_air_after(vehicles):
+    """Each test sets its own air on the shared vehicles; the next one starts from the default."""
+    yield
+    for veh in vehicles.values():
+        veh.set_environment(Environment())
+
+
 def standing(veh, name, env=Environment()):
     veh.set_environment(env)
     u = veh.command_vector({})
@@ -70,33 +78,30 @@ def test_feet_stick_under_a_steady_wind_below_mu_N(vehicles, name, wind):
     settled (velocity -> 0) displaced by the bristles' compliance, F / (n sigma0) per foot, not
     crept (the old friction law: 0.22 / 0.50 / 1.86 m for the tailsitter at 2 / 3 / 5 m/s)."""
     veh = vehicles[name]
-    try:
-        x, u = standing(veh, name, Environment(wind_ned_m_s=(wind, 0.0, 0.0)))
-        feet0, cg0 = feet_N(veh, x), x[S.POS].copy()
-        veh.step(x, u, DT, 50_000)
-        feet50 = feet_N(veh, x)
-        veh.step(x, u, DT, 10_000)                             # 60 s
-        assert np.all(np.isfinite(x))
-        moved = np.linalg.norm((feet_N(veh, x) - feet0)[:, :2], axis=1)
-        assert math.hypot(*(x[S.POS] - cg0)[:2]) < 0.01      # the criterion: less than 1 cm in a minute
-        assert np.abs(feet_N(veh, x) - feet50).max() < 1e-6    # at rest over the last 10 s
-        assert np.abs(x[S.VEL]).max() < 1e-5 and np.abs(x[S.RATE]).max() < 1e-4
-        # the closed form: the bristles carry the drag, sigma0 sum(z) = F, each foot within the
-        # Coulomb disc mu N_j / sigma0, and each foot displaced by its deflection (no slip)
-        s0, mu = float(veh.params[0][_slot(veh, "P_SIGMA0")]), _mu(veh)
-        z = x[veh.foot_states].reshape(-1, 2)
-        f = contact_force_N(veh, x, u)
-        assert np.allclose(-s0 * z.sum(axis=0), f[:2], rtol=0.02, atol=1e-3)
-        assert f[0] < 0.0 and abs(f[0]) < mu * (-f[2])          # below mu N: it has to stick
-        assert np.linalg.norm(z, axis=1).max() <= mu * (-f[2]) / s0
-        # displaced by F / (n sigma0) (2 m/s: 0.031 mm, the closed form within 0.1 %); the tailsitter
-        # at 5 m/s is near tipping (drag moment 1.0 of 1.4 N m) and its unloaded upwind pod leg slips
-        # 0.4 mm as the wind sets in: 0.55 mm, 2.9 F / (n sigma0)
-        assert moved.max() < 3.0 * abs(f[0]) / (len(z) * s0)
-        if not (name == "tailsitter" and wind == 5.0):
-            assert np.allclose(moved, np.linalg.norm(z, axis=1), rtol=0.01)     # no slip at all
-    finally:
-        veh.set_environment(Environment())
+    x, u = standing(veh, name, Environment(wind_ned_m_s=(wind, 0.0, 0.0)))
+    feet0, cg0 = feet_N(veh, x), x[S.POS].copy()
+    veh.step(x, u, DT, 50_000)
+    feet50 = feet_N(veh, x)
+    veh.step(x, u, DT, 10_000)                             # 60 s
+    assert np.all(np.isfinite(x))
+    moved = np.linalg.norm((feet_N(veh, x) - feet0)[:, :2], axis=1)
+    assert math.hypot(*(x[S.POS] - cg0)[:2]) < 0.01      # the criterion: less than 1 cm in a minute
+    assert np.abs(feet_N(veh, x) - feet50).max() < 1e-6    # at rest over the last 10 s
+    assert np.abs(x[S.VEL]).max() < 1e-5 and np.abs(x[S.RATE]).max() < 1e-4
+    # the closed form: the bristles carry the drag, sigma0 sum(z) = F, each foot within the
+    # Coulomb disc mu N_j / sigma0, and each foot displaced by its deflection (no slip)
+    s0, mu = float(veh.params[0][_slot(veh, "P_SIGMA0")]), _mu(veh)
+    z = x[veh.foot_states].reshape(-1, 2)
+    f = contact_force_N(veh, x, u)
+    assert np.allclose(-s0 * z.sum(axis=0), f[:2], rtol=0.02, atol=1e-3)
+    assert f[0] < 0.0 and abs(f[0]) < mu * (-f[2])          # below mu N: it has to stick
+    assert np.linalg.norm(z, axis=1).max() <= mu * (-f[2]) / s0
+    # displaced by F / (n sigma0) (2 m/s: 0.031 mm, the closed form within 0.1 %); the tailsitter
+    # at 5 m/s is near tipping (drag moment 1.0 of 1.4 N m) and its unloaded upwind pod leg slips
+    # 0.4 mm as the wind sets in: 0.55 mm, 2.9 F / (n sigma0)
+    assert moved.max() < 3.0 * abs(f[0]) / (len(z) * s0)
+    if not (name == "tailsitter" and wind == 5.0):
+        assert np.allclose(moved, np.linalg.norm(z, axis=1), rtol=0.01)     # no slip at all
 
 
 def _slot(veh, name):
@@ -114,27 +119,24 @@ def test_slides_with_the_coulomb_force_above_mu_N(vehicles):
     the feet's velocity within 1 %, so its acceleration is (F - mu N)/m."""
     veh = vehicles["tailsitter"]
     mu = _mu(veh)
-    try:
-        x, u = standing(veh, "tailsitter", Environment(wind_ned_m_s=(8.0, 0.0, 0.0)))
-        lifted = x.copy()
-        lifted[2] -= 2.0
-        assert veh.mass_kg * veh.derivatives(0.0, lifted, u)[3] > 1.3 * mu * veh.mass_kg * veh.gravity_m_s2
-        checked = 0
-        for k in range(40):                                    # 2 s
-            veh.step(x, u, DT, 50)
-            if k < 4:                                          # the start: bristles loading, the vehicle rocking
-                continue
-            f = contact_force_N(veh, x, u)
-            a = veh.derivatives(0.0, x, u)[3]
-            a_air = veh.derivatives(0.0, np.r_[x[:2], x[2] - 2.0, x[3:]], u)[3]
-            n = -f[2]
-            assert x[3] > 0.05
-            assert f[0] == pytest.approx(-mu * n, rel=0.01)
-            assert a == pytest.approx(a_air - mu * n / veh.mass_kg, rel=0.01)
-            checked += 1
-        assert checked == 36 and x[0] > 0.5
-    finally:
-        veh.set_environment(Environment())
+    x, u = standing(veh, "tailsitter", Environment(wind_ned_m_s=(8.0, 0.0, 0.0)))
+    lifted = x.copy()
+    lifted[2] -= 2.0
+    assert veh.mass_kg * veh.derivatives(0.0, lifted, u)[3] > 1.3 * mu * veh.mass_kg * veh.gravity_m_s2
+    checked = 0
+    for k in range(40):                                    # 2 s
+        veh.step(x, u, DT, 50)
+        if k < 4:                                          # the start: bristles loading, the vehicle rocking
+            continue
+        f = contact_force_N(veh, x, u)
+        a = veh.derivatives(0.0, x, u)[3]
+        a_air = veh.derivatives(0.0, np.r_[x[:2], x[2] - 2.0, x[3:]], u)[3]
+        n = -f[2]
+        assert x[3] > 0.05
+        assert f[0] == pytest.approx(-mu * n, rel=0.01)
+        assert a == pytest.approx(a_air - mu * n / veh.mass_kg, rel=0.01)
+        checked += 1
+    assert checked == 36 and x[0] > 0.5
 
 
 # --- (c) stopping ------------------------------------------------------------------------------
@@ -147,39 +149,33 @@ def test_stops_in_the_coulomb_distance(vehicles, name, v0):
     in a skid: 7 mm) and then stays put."""
     veh = vehicles[name]
     mu = _mu(veh)
-    try:
-        x, u = standing(veh, name, Environment(**NO_AIR))
-        x[3] = v0
-        x0 = x.copy()
-        d_coulomb = v0 ** 2 / (2.0 * mu * veh.gravity_m_s2)
-        first_stop = None
-        for _ in range(int(1.5 * v0 / (mu * veh.gravity_m_s2) / DT) + 300):
-            veh.step(x, u, DT, 1)
-            if first_stop is None and x[3] <= 0.0:
-                first_stop = x[0] - x0[0]
-        assert first_stop == pytest.approx(d_coulomb, rel=0.03)
-        assert first_stop - 0.008 < x[0] - x0[0] <= first_stop
-        rest = x[0]
-        veh.step(x, u, DT, 5000)
-        assert abs(x[0] - rest) < 1e-4 and abs(x[1]) < 1e-3 and np.abs(x[S.VEL]).max() < 1e-5
-    finally:
-        veh.set_environment(Environment())
+    x, u = standing(veh, name, Environment(**NO_AIR))
+    x[3] = v0
+    x0 = x.copy()
+    d_coulomb = v0 ** 2 / (2.0 * mu * veh.gravity_m_s2)
+    first_stop = None
+    for _ in range(int(1.5 * v0 / (mu * veh.gravity_m_s2) / DT) + 300):
+        veh.step(x, u, DT, 1)
+        if first_stop is None and x[3] <= 0.0:
+            first_stop = x[0] - x0[0]
+    assert first_stop == pytest.approx(d_coulomb, rel=0.03)
+    assert first_stop - 0.008 < x[0] - x0[0] <= first_stop
+    rest = x[0]
+    veh.step(x, u, DT, 5000)
+    assert abs(x[0] - rest) < 1e-4 and abs(x[1]) < 1e-3 and np.abs(x[S.VEL]).max() < 1e-5
 
 
 def test_slides_to_a_stop_in_a_tailwind_and_stays(vehicles):
     """A touch-down at 1 m/s in a 3 m/s tailwind (drag below mu N): it stops and then stays within
     a millimetre for 60 s (the old law crept 0.5 m in that minute)."""
     veh = vehicles["tailsitter"]
-    try:
-        x, u = standing(veh, "tailsitter", Environment(wind_ned_m_s=(3.0, 0.0, 0.0)))
-        x[3] = 1.0
-        veh.step(x, u, DT, 2000)
-        assert np.abs(x[S.VEL]).max() < 1e-4
-        rest = x[:2].copy()
-        veh.step(x, u, DT, 60_000)
-        assert np.abs(x[:2] - rest).max() < 1e-3
-    finally:
-        veh.set_environment(Environment())
+    x, u = standing(veh, "tailsitter", Environment(wind_ned_m_s=(3.0, 0.0, 0.0)))
+    x[3] = 1.0
+    veh.step(x, u, DT, 2000)
+    assert np.abs(x[S.VEL]).max() < 1e-4
+    rest = x[:2].copy()
+    veh.step(x, u, DT, 60_000)
+    assert np.abs(x[:2] - rest).max() < 1e-3
 
 
 # --- (d) RK4 stability of the bristle states -------------------------------------------------
@@ -209,42 +205,36 @@ def test_rk4_is_stable_on_the_feet(vehicles, name, case):
     touching (1 um deep, 0.3 m/s): every fast eigenvalue well inside RK4's stability region at
     1000 Hz (|lambda dt| < 1 of the limit 2.78)."""
     veh = vehicles[name]
-    try:
-        env = Environment(wind_ned_m_s=(2.0, 0.0, 0.0)) if case == "stuck" else Environment(**NO_AIR)
-        x, u = standing(veh, name, env)
-        if case == "stuck":
-            veh.step(x, u, DT, 3000)
-        elif case == "sliding":
-            x[3] = 2.0
-            veh.step(x, u, DT, 100)
-            assert x[3] > 0.9
-        else:
-            x[3] = 0.3
-            veh.step(x, u, DT, 20)
-            x[2] -= (feet_N(veh, x)[:, 2]).max() - 1e-6
-        fastest, gain = _rk4_fast_modes(_jacobian(veh, x, u))
-        assert gain < 1.0 and fastest < 1.0, (fastest, gain)   # the bristle modes at 1000 Hz: 0.5 (1/tau), 0.81 stuck
-    finally:
-        veh.set_environment(Environment())
+    env = Environment(wind_ned_m_s=(2.0, 0.0, 0.0)) if case == "stuck" else Environment(**NO_AIR)
+    x, u = standing(veh, name, env)
+    if case == "stuck":
+        veh.step(x, u, DT, 3000)
+    elif case == "sliding":
+        x[3] = 2.0
+        veh.step(x, u, DT, 100)
+        assert x[3] > 0.9
+    else:
+        x[3] = 0.3
+        veh.step(x, u, DT, 20)
+        x[2] -= (feet_N(veh, x)[:, 2]).max() - 1e-6
+    fastest, gain = _rk4_fast_modes(_jacobian(veh, x, u))
+    assert gain < 1.0 and fastest < 1.0, (fastest, gain)   # the bristle modes at 1000 Hz: 0.5 (1/tau), 0.81 stuck
 
 
 def test_light_contact_is_not_stiff(vehicles):
     """As the normal force goes to zero the bristle rows of the Jacobian stay bounded (1/tau,
     sigma0 / m): no 1/N term."""
     veh = vehicles["tailsitter"]
-    try:
-        x, u = standing(veh, "tailsitter", Environment(**NO_AIR))
-        x[3] = 0.5
-        worst = []
-        for depth in (1e-4, 1e-6, 1e-8):
-            xt = x.copy()
-            xt[2] -= (feet_N(veh, xt)[:, 2]).max() - depth
-            J = _jacobian(veh, xt, u, h=1e-10)
-            worst.append(np.abs(J[veh.foot_states]).max())
-        tau = float(veh.params[0][_slot(veh, "P_TAU_B")])
-        assert max(worst) < 1.01 / tau, worst
-    finally:
-        veh.set_environment(Environment())
+    x, u = standing(veh, "tailsitter", Environment(**NO_AIR))
+    x[3] = 0.5
+    worst = []
+    for depth in (1e-4, 1e-6, 1e-8):
+        xt = x.copy()
+        xt[2] -= (feet_N(veh, xt)[:, 2]).max() - depth
+        J = _jacobian(veh, xt, u, h=1e-10)
+        worst.append(np.abs(J[veh.foot_states]).max())
+    tau = float(veh.params[0][_slot(veh, "P_TAU_B")])
+    assert max(worst) < 1.01 / tau, worst
 
 
 # --- purity, determinism, the drop -----------------------------------------------------------
@@ -252,64 +242,55 @@ def test_light_contact_is_not_stiff(vehicles):
 def test_derivatives_are_pure_on_the_ground(vehicles, name):
     """On the ground, feet loaded: x is not written and every row of dx is (whatever dx held)."""
     veh = vehicles[name]
-    try:
-        x, u = standing(veh, name, Environment(wind_ned_m_s=(3.0, 1.0, 0.0)))
-        x[3] = 0.2
-        veh.step(x, u, DT, 30)
-        for high in (False, True):                  # feet on the ground; the vehicle far above it
-            xt = x.copy()
-            if high:
-                xt[2] -= 50.0
-            keep = xt.copy()
-            out = []
-            for fill in (np.nan, 1e300, -7.0):
-                dx = np.full(veh.n_states, fill)
-                type(veh).derivatives_into(0.0, xt, u, veh.params, dx)
-                out.append(dx)
-            assert np.array_equal(xt, keep)
-            assert np.all(np.isfinite(out[0])) and np.array_equal(out[0], out[1]) and np.array_equal(out[0], out[2])
-            if high:                                # off the ground: the bristles relax with tau
-                tau = float(veh.params[0][_slot(veh, "P_TAU_B")])
-                z = xt[veh.foot_states]
-                assert np.any(z != 0.0)
-                assert np.array_equal(out[0][veh.foot_states], -z / tau)
-    finally:
-        veh.set_environment(Environment())
+    x, u = standing(veh, name, Environment(wind_ned_m_s=(3.0, 1.0, 0.0)))
+    x[3] = 0.2
+    veh.step(x, u, DT, 30)
+    for high in (False, True):                  # feet on the ground; the vehicle far above it
+        xt = x.copy()
+        if high:
+            xt[2] -= 50.0
+        keep = xt.copy()
+        out = []
+        for fill in (np.nan, 1e300, -7.0):
+            dx = np.full(veh.n_states, fill)
+            type(veh).derivatives_into(0.0, xt, u, veh.params, dx)
+            out.append(dx)
+        assert np.array_equal(xt, keep)
+        assert np.all(np.isfinite(out[0])) and np.array_equal(out[0], out[1]) and np.array_equal(out[0], out[2])
+        if high:                                # off the ground: the bristles relax with tau
+            tau = float(veh.params[0][_slot(veh, "P_TAU_B")])
+            z = xt[veh.foot_states]
+            assert np.any(z != 0.0)
+            assert np.array_equal(out[0][veh.foot_states], -z / tau)
 
 
 @pytest.mark.parametrize("name", ["tailsitter", "tiltwing"])
 def test_sliding_on_the_ground_is_deterministic(vehicles, name):
     veh = vehicles[name]
-    try:
-        runs = []
-        for _ in range(2):
-            x, u = standing(veh, name, Environment(wind_ned_m_s=(4.0, -2.0, 0.0)))
-            x[3:5] = (1.0, 0.5)
-            x[10:13] = (0.1, -0.2, 0.3)
-            veh.step(x, u, DT, 3000)
-            runs.append(x.tobytes())
-        assert runs[0] == runs[1]
-    finally:
-        veh.set_environment(Environment())
+    runs = []
+    for _ in range(2):
+        x, u = standing(veh, name, Environment(wind_ned_m_s=(4.0, -2.0, 0.0)))
+        x[3:5] = (1.0, 0.5)
+        x[10:13] = (0.1, -0.2, 0.3)
+        veh.step(x, u, DT, 3000)
+        runs.append(x.tobytes())
+    assert runs[0] == runs[1]
 
 
 def test_lift_off_relaxes_the_bristles_and_lands_relaxed(vehicles):
     """Sliding, then lifted 1 m: the bristles decay as exp(-t/tau) to nothing (a landing starts from
     a relaxed foot)."""
     veh = vehicles["tailsitter"]
-    try:
-        x, u = standing(veh, "tailsitter", Environment(**NO_AIR))
-        x[3] = 1.0
-        veh.step(x, u, DT, 10)
-        z0 = x[veh.foot_states].copy()
-        assert np.abs(z0).max() > 1e-4
-        x[2] -= 1.0
-        veh.set_environment(Environment(**NO_AIR, gravity_m_s2=0.0))
-        veh.step(x, u, DT, 20)                                 # 20 ms = 10 tau
-        tau = float(veh.params[0][_slot(veh, "P_TAU_B")])
-        assert np.allclose(x[veh.foot_states], z0 * math.exp(-0.02 / tau), rtol=1e-5)
-    finally:
-        veh.set_environment(Environment())
+    x, u = standing(veh, "tailsitter", Environment(**NO_AIR))
+    x[3] = 1.0
+    veh.step(x, u, DT, 10)
+    z0 = x[veh.foot_states].copy()
+    assert np.abs(z0).max() > 1e-4
+    x[2] -= 1.0
+    veh.set_environment(Environment(**NO_AIR, gravity_m_s2=0.0))
+    veh.step(x, u, DT, 20)                                 # 20 ms = 10 tau
+    tau = float(veh.params[0][_slot(veh, "P_TAU_B")])
+    assert np.allclose(x[veh.foot_states], z0 * math.exp(-0.02 / tau), rtol=1e-5)
 
 
 # --- state layout and the vehicle file -----------------------------------------------------------
