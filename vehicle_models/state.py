@@ -8,7 +8,10 @@ State ``x`` (all vehicles)::
     x[10:13]  w_B      body rates [p, q, r], rad/s
     x[13]     charge   battery charge used, mAh (current through the pack, :mod:`.battery`)
     x[14]     energy   electrical energy drawn, J
-    x[15:]    actuator states in physical units (rotor speed rad/s, deflection or tilt rad)
+    x[15:]    actuator states in physical units (rotor speed rad/s, deflection or tilt rad), then
+              the servo rates of ``Vehicle.rate_states`` (rad/s), then the feet's bristle
+              deflections, north and east per foot (m, :mod:`.contact`): ``Vehicle.foot_states``.
+              Code that means the actuators takes ``x[I_ACT0:I_ACT0 + len(actuators)]``.
 
 Parameters are a tuple ``(scalars, ...)`` of float64 arrays; ``scalars[0:ENV_N]`` is the
 environment, the same for every vehicle, the rest is the vehicle's own.
