@@ -143,7 +143,7 @@ def test_each_control_moves_the_vehicle_as_ardupilot_means(name, pwm, axis, domi
 # --- the tilt-wing's front rotors in fixed-wing flight: the Lua script's law against the physics ------
 def test_tiltwing_has_no_level_trim_without_its_front_rotors():
     """Why the script exists: with the front rotors stopped (ArduPilot's own fixed-wing flight for
-    motors outside Q_TILT_MASK) no level trim exists from 22 to 29 m/s: the wing runs out of lift."""
+    motors outside Q_TILT_MASK) no level trim exists from 22 to 30 m/s: the wing runs out of lift."""
     from sitl.ardupilot.derive import SPEEDS_M_S, TiltwingFixedWing
     fw = TiltwingFixedWing()
     for v in SPEEDS_M_S:
@@ -153,7 +153,7 @@ def test_tiltwing_has_no_level_trim_without_its_front_rotors():
 def test_front_rotor_law_trims_the_fixed_wing_envelope():
     """The script's constants: at its 26 m/s trim the wing rotors fly at WING0 and the front rotors at
     FRONT0; SLOPE is the wing rotors' pitch moment over the front rotors' there (so a throttle change
-    leaves the pitch balance alone); with the law, level trims exist from 22 to 29 m/s with the
+    leaves the pitch balance alone); with the law, level trims exist from 22 to 30 m/s with the
     elevator well inside its travel."""
     from sitl.ardupilot.derive import SPEEDS_M_S, TRIM_SPEED_M_S, TiltwingFixedWing, lua_constants
     c = lua_constants()
@@ -187,6 +187,32 @@ def test_angle_of_attack_limiter_starts_where_the_wing_turns_pitch_unstable():
     assert 0.5 * above <= c["KA"] * front <= above, (c["KA"] * front, above)
     for v in SPEEDS_M_S:
         assert fw.trim(v, law).pitch_deg < c["ALPHA0_DEG"], v                # level: pitch = angle of attack
+
+
+def test_tiltwing_airspeeds_keep_a_stall_margin_that_light_turbulence_does_not_use_up():
+    """The parameter file's airspeeds against the wing's stall, as the PX4 airframe's
+    (tests/test_px4_airframes.py), in level flight with the script's front rotors: at AIRSPEED_MIN,
+    where ArduPilot's transition ends (it cannot end higher: at Q_TILT_MAX and THR_MAX the transition
+    tops out at 22-24 m/s in 5 m/s of wind), some margin, as at PX4's VT_ARSP_TRANS; at
+    AIRSPEED_CRUISE more than light turbulence's 3-sigma vertical gust (the wing stalls before the
+    canard and pitches the nose up; cruising at 26 m/s, 4.2 deg, every flight in 5 m/s of wind and
+    light turbulence stalled); the margin growing with the speed; a trim with the elevator inside its
+    travel and the wing rotors inside THR_MAX up to AIRSPEED_MAX; TRIM_THROTTLE the cruise's."""
+    from sitl.ardupilot.derive import TiltwingFixedWing, lua_constants
+    from sitl.disturbances.turbulence import vertical_gust_angle_deg as gust_deg
+    _, p = load_for(load_vehicle("tiltwing"))
+    c = lua_constants()
+    fw = TiltwingFixedWing()
+    law = lambda w: c["FRONT0"] + c["SLOPE"] * (w - c["WING0"])       # noqa: E731
+    lo, cruise, hi = p["AIRSPEED_MIN"], p["AIRSPEED_CRUISE"], p["AIRSPEED_MAX"]
+    trims = {V: fw.trim(V, law) for V in (lo, cruise, hi)}
+    margin = {V: min(t.stall_margin_wing_deg, t.stall_margin_fore_deg) for V, t in trims.items()}
+    assert all(t.residual < 1e-6 and abs(t.elevator) < 0.6 for t in trims.values()), trims
+    assert margin[lo] > 2.0, margin
+    assert margin[cruise] > gust_deg(cruise, 3.0), margin
+    assert margin[lo] < margin[cruise] < margin[hi]
+    assert trims[hi].wing_output < 0.01 * p["THR_MAX"]
+    assert 0.01 * p["TRIM_THROTTLE"] == pytest.approx(trims[cruise].wing_output, abs=0.01)
 
 
 def test_lua_script_drives_only_the_front_motors():

@@ -248,15 +248,11 @@ def test_airframe_airspeeds_keep_a_stall_margin_that_light_turbulence_does_not_u
     and for the tilt-wing, whose wing stalls before its canard and pitches the nose up, 3 sigma at the
     cruise and 2 sigma from FW_AIRSPD_MIN; the margin grows with the airspeed; at FW_AIRSPD_STALL
     (where it trims) about none is left."""
-    from sitl.disturbances.turbulence import W20_M_S
+    from sitl.disturbances.turbulence import vertical_gust_angle_deg as gust_deg
     p = derived.params
-    sigma_w = 0.1 * W20_M_S["light"]
     trans, lo, trim, hi = p["VT_ARSP_TRANS"], p["FW_AIRSPD_MIN"], p["FW_AIRSPD_TRIM"], p["FW_AIRSPD_MAX"]
     margin = {V: min(t.stall_margin_wing_deg, t.stall_margin_fore_deg)
               for V in sorted({trans, lo, trim, hi}) for t in [derived.fw_trim(V)]}
-
-    def gust_deg(V: float, n: float) -> float:
-        return n * math.degrees(math.asin(sigma_w / V))
     assert margin[trans] > 2.0
     assert margin[trim] > gust_deg(trim, 2.0)
     if derived.v.name == "tiltwing":

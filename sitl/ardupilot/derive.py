@@ -15,10 +15,12 @@ script's. So:
 * **the angle-of-attack limiter**: from the fully-forward row, the slope of the pitch acceleration
   below and above the script's ALPHA0_DEG (rad/s^2 per deg), against what the script's KA takes back
   through the front rotors, and the pitch damping KQ gives (rad/s^2 per rad/s);
-* **level trims** from 22 to 29 m/s with the front rotors on the script's law ``FRONT0 + SLOPE
+* **level trims** from 22 to 30 m/s with the front rotors on the script's law ``FRONT0 + SLOPE
   (wing - WING0)``: pitch, the wing rotors' output, the front rotors' and the elevator (its
-  physical travel, -1..1), solved as ``dv_N/dt = 0``, ``dq/dt = 0``; and, for comparison, the
-  trims without the front rotors (none: the residual stays large).
+  physical travel, -1..1), solved as ``dv_N/dt = 0``, ``dq/dt = 0``, with the stall margins there
+  (``state.OUT_STALL_MARGIN``: the angle of attack a gust or a pull-up may still add before the wing
+  or the canard stalls), against which the parameter file's airspeeds are set; and, for comparison,
+  the trims without the front rotors (none: the residual stays large).
 
 Everything goes through the vehicle's ``derivatives``, the outputs as commands in the vehicle's
 own units (rotor speed fraction, tilt command, surface travel).
@@ -43,7 +45,7 @@ LUA = SCRIPTS_DIR / "vtolsitl_tiltwing_front.lua"
 # the wing and canard fully forward (ArduPilot's tilt 1 through the vehicle file's [ardupilot] rows)
 WING_FW_CMD, CANARD_FW_CMD = 12.0 / 90.0, 0.0
 TRIM_SPEED_M_S = 26.0
-SPEEDS_M_S = (22.0, 24.0, 26.0, 28.0, 29.0)
+SPEEDS_M_S = (22.0, 24.0, 26.0, 28.0, 30.0)
 # the wing (and canard) at Q_TILT_MAX 80 (ArduPilot's tilt 0.889 through the vehicle file), half way, fully forward
 TILT_STATES_DEG = ((20.7, 10.0), (16.3, 5.0), (12.0, 0.0))
 ALPHAS_DEG = (-2, 0, 2, 4, 6, 8)
@@ -57,6 +59,8 @@ class Trim:
     front_output: float
     elevator: float
     residual: float         # max |dv/dt| (m/s^2) or |dq/dt| (rad/s^2) left
+    stall_margin_wing_deg: float = math.nan
+    stall_margin_fore_deg: float = math.nan
 
 
 def lua_constants(path: Path = LUA) -> dict[str, float]:
@@ -74,13 +78,18 @@ class TiltwingFixedWing:
               wing_cmd: float = WING_FW_CMD, canard_cmd: float = CANARD_FW_CMD):
         """(dv_N/dt m/s^2, dq/dt rad/s^2) in level flight at this pitch (= the angle of attack), the
         actuators settled; the wing and canard fully forward unless given (tilt commands, 1 = 90 deg)."""
+        x, u = self._level(airspeed_m_s, pitch_rad, wing, front, elevator, wing_cmd, canard_cmd)
+        d = self.v.derivatives(0.0, x, u)
+        return d[S.VEL], float(d[S.RATE][1])
+
+    def _level(self, airspeed_m_s, pitch_rad, wing, front, elevator, wing_cmd, canard_cmd):
+        """(state, commands) of level flight at this pitch, the actuators settled."""
         u = self.v.command_vector({"motor_1": wing, "motor_2": wing, "motor_3": front, "motor_4": front,
                                    "wing_tilt": wing_cmd, "canard_tilt": canard_cmd, "elevator": elevator})
         q = (math.cos(0.5 * pitch_rad), 0.0, math.sin(0.5 * pitch_rad), 0.0)
         x = self.v.initial_state((0.0, 0.0, -ALTITUDE_M), q, (airspeed_m_s, 0.0, 0.0), (0.0, 0.0, 0.0),
                                  self.v.steady_actuator_states(u))
-        d = self.v.derivatives(0.0, x, u)
-        return d[S.VEL], float(d[S.RATE][1])
+        return x, u
 
     def trim(self, airspeed_m_s: float, front_of_wing) -> Trim:
         """Level trim with the front rotors at ``front_of_wing(wing output)``: the solution at the
@@ -97,7 +106,15 @@ class TiltwingFixedWing:
         ok = [s for s in sols if np.abs(s.fun).max() < 1e-6]
         best = min(ok, key=lambda s: s.x[0]) if ok else min(sols, key=lambda s: s.cost)
         th, w, e = best.x
-        return Trim(airspeed_m_s, math.degrees(th), w, front_of_wing(w), e, float(np.abs(best.fun).max()))
+        margins = self.stall_margins_deg(airspeed_m_s, th, w, front_of_wing(w), e)
+        return Trim(airspeed_m_s, math.degrees(th), w, front_of_wing(w), e, float(np.abs(best.fun).max()), *margins)
+
+    def stall_margins_deg(self, airspeed_m_s: float, pitch_rad: float, wing: float, front: float,
+                          elevator: float) -> tuple[float, float]:
+        """The wing's and the canard's stall margins (deg) in that level flight, the wing fully forward."""
+        x, u = self._level(airspeed_m_s, pitch_rad, wing, front, elevator, WING_FW_CMD, CANARD_FW_CMD)
+        out = self.v.outputs(0.0, x, u)
+        return math.degrees(out[S.OUT_STALL_MARGIN]), math.degrees(out[S.OUT_STALL_MARGIN + 1])
 
     def pitch_moments(self, t: Trim, step: float = 0.02) -> dict[str, float]:
         """dq/dt per unit of each output about the trim ``t`` (central differences), rad/s^2."""
@@ -135,7 +152,8 @@ def report() -> str:
     for v in SPEEDS_M_S:
         t = fw.trim(v, law)
         lines.append(f"  {v:4.1f} m/s: pitch {t.pitch_deg:+5.1f} deg, wing rotors {t.wing_output:.3f}, front rotors "
-                     f"{t.front_output:.3f}, elevator {t.elevator:+.2f}, "
+                     f"{t.front_output:.3f}, elevator {t.elevator:+.2f}, stall margin wing "
+                     f"{t.stall_margin_wing_deg:.1f} deg, canard {t.stall_margin_fore_deg:.1f} deg, "
                      + ("solved" if t.residual < 1e-9 else f"residual {t.residual:.1e}"))
     t24 = fw.trim(24.0, law)
     lines.append("pitch acceleration at 24 m/s, rad/s^2, by body angle of attack, the outputs of the 24 m/s trim "

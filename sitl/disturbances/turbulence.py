@@ -63,6 +63,13 @@ KT = 0.514444
 W20_M_S = {"light": 15.0 * KT, "moderate": 30.0 * KT, "severe": 45.0 * KT}
 
 
+def vertical_gust_angle_deg(airspeed_m_s: float, n_sigma: float, intensity: str = "light") -> float:
+    """The angle of attack (deg) a vertical gust of ``n_sigma`` times the intensity's ``sigma_w``
+    (``0.1 W20``, the low-altitude model) adds at ``airspeed_m_s``: ``n asin(sigma_w / V)``; what an
+    airframe's level-flight stall margin must hold."""
+    return n_sigma * math.degrees(math.asin(0.1 * W20_M_S[intensity] / airspeed_m_s))
+
+
 def low_altitude_model(h_m: float, w20_m_s: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """MIL-F-8785C low-altitude Dryden ``(sigma_u, sigma_v, sigma_w)`` m/s and ``(L_u, L_v, L_w)`` m at
     height ``h_m`` (clamped to 10..1000 ft) for the wind ``w20_m_s`` at 20 ft."""

@@ -10,7 +10,7 @@ and they do not.
 So in fixed-wing flight that is not assisted this script drives them about the 26 m/s level trim
 (wing rotors WING0, front rotors FRONT0, elevator +0.36), from the pitch moments there (per unit of
 output: front rotors +57 rad/s^2, wing rotors -15, elevator +11; python -m sitl.ardupilot.derive,
-which also finds the level trims with this law from 22 to 29 m/s, elevator +0.25..+0.39):
+which also finds the level trims with this law from 22 to 30 m/s, elevator +0.25..+0.40):
   front = FRONT0 + SLOPE (wing - WING0) + MIX elevator - KQ q - KA max(0, alpha - ALPHA0_DEG)
 SLOPE cancels the wing rotors' nose-down moment as TECS moves their throttle; MIX (ArduPilot's
 elevator output -1..1 about its trim, positive pitches up) adds half as much again to the elevator's
