@@ -226,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--autopilot", default="px4", choices=("px4", "builtin", "ardupilot"))
     ap.add_argument("--parallel", type=int, default=1)
+    ap.add_argument("--first-run", type=int, default=1,
+                    help="number the runs from this one (their wind direction and seed): more runs of a campaign")
     ap.add_argument("--first-instance", type=int, default=FIRST_INSTANCE,
                     help="PX4 instances from this one (two campaigns side by side: 1 and 7)")
     ap.add_argument("--out", type=Path, required=True)
@@ -236,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.directions < 1:
         ap.error("--directions: at least 1")
+    if args.first_run < 1:
+        ap.error("--first-run: at least 1")
     if not (1 <= args.parallel and 1 <= args.first_instance and args.first_instance + args.parallel - 1 <= 9):
         ap.error("--first-instance and --parallel: instances within 1..9")
     build = None
@@ -252,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error("no ArduPlane SITL binary: set ARDUPILOT_ARDUPLANE (or put one at ../shared/ardupilot/arduplane)")
     pace = ["--max-speed"] if args.max_speed or args.speed_factor is None else ["--speed-factor", f"{args.speed_factor:g}"]
     pace_text = "max speed" if pace == ["--max-speed"] else f"speed factor {args.speed_factor:g}"
-    jobs = [(v, c, k) for k in range(1, args.runs + 1) for v in args.vehicles.split(",") for c in args.cases.split(",")]
+    jobs = [(v, c, k) for k in range(args.first_run, args.first_run + args.runs) for v in args.vehicles.split(",") for c in args.cases.split(",")]
     args.out.mkdir(parents=True, exist_ok=True)
     free = list(range(args.first_instance, args.first_instance + args.parallel))
     results: list[dict] = []
@@ -289,6 +293,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.wind or args.turbulence:
         weather = (f", wind {args.wind:g} m/s from {args.directions} directions" if args.wind else "") + \
             (f", {args.turbulence} turbulence" if args.turbulence else "")
+    if args.first_run != 1:
+        weather += f", runs {args.first_run}-{args.first_run + args.runs - 1}"
     text = table(results, pace_text, args.autopilot, weather)
     print()
     print(text)

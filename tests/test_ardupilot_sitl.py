@@ -7,6 +7,7 @@ in an unused command parameter, which aborted its SITL before SIM_FLOAT_EXCEPT 0
 """
 import json
 import math
+import os
 import socket
 import subprocess
 import sys
@@ -26,8 +27,9 @@ pytestmark = pytest.mark.skipif(BINARY is None, reason="no ArduPlane SITL binary
 
 
 def _free_instance() -> int:
-    """An instance N in 4..9 whose ports are free: JSON 9002+10N, TCP 5760+10N, MAVSDK 14540+N."""
-    for n in range(4, 10):
+    """An instance N in 4..9 (from $VTOLSITL_ARDUPILOT_FIRST_INSTANCE, where others fly the lower
+    ones) whose ports are free: JSON 9002+10N, TCP 5760+10N, MAVSDK 14540+N."""
+    for n in range(int(os.environ.get("VTOLSITL_ARDUPILOT_FIRST_INSTANCE", "4")), 10):
         ok = True
         for kind, port in ((socket.SOCK_DGRAM, 9002 + 10 * n), (socket.SOCK_STREAM, 5760 + 10 * n),
                            (socket.SOCK_DGRAM, 14540 + n)):
