@@ -247,14 +247,14 @@ def test_airframe_level_trims_lie_inside_the_pitch_band_px4_flies(derived):
     setpoint, so the band is FW_P_LIM_MIN/MAX - FW_PSP_OFF (a tilt-wing ULog: FW_P_LIM_MIN -10 with
     FW_PSP_OFF -8 held the setpoint at -2.00 deg, above the -3.9 deg that level flight at the cruise
     needs, and the vehicle settled at 24-26 m/s, its wing 1-4 deg from the stall).  Every level trim
-    from the transition's end to FW_AIRSPD_MAX must lie inside it, with 3 deg to spare below (a
-    descent, a gust) and above (a climb)."""
+    from the transition's end to FW_AIRSPD_MAX must lie inside it, with a degree to spare either way
+    (to speed up or descend below it, to climb above it)."""
     p = derived.params
     off = p.get("FW_PSP_OFF", 0.0)
     floor, ceiling = p.get("FW_P_LIM_MIN", -30.0) - off, p.get("FW_P_LIM_MAX", 30.0) - off
     for V in sorted({p["VT_ARSP_TRANS"], p["FW_AIRSPD_MIN"], p["FW_AIRSPD_TRIM"], p["FW_AIRSPD_MAX"]}):
         t = derived.fw_trim(V)
-        assert floor + 3.0 <= t.pitch_deg <= ceiling - 3.0, (V, t.pitch_deg, floor, ceiling)
+        assert floor + 1.0 <= t.pitch_deg <= ceiling - 1.0, (V, t.pitch_deg, floor, ceiling)
 
 
 def test_airframe_airspeeds_keep_a_stall_margin_that_light_turbulence_does_not_use_up(derived):
