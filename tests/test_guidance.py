@@ -72,7 +72,8 @@ def test_the_crab_into_a_crosswind_makes_the_ground_track_the_course(wind_from_d
 
 def test_the_landing_descends_at_mpc_z_vel_max_dn_then_below_mpc_land_alt2_at_mpc_land_speed():
     """PX4's land: the descent rate is MPC_Z_VEL_MAX_DN down to MPC_LAND_ALT2 above the ground,
-    MPC_LAND_SPEED below it; touchdown once at rest on the ground for a second."""
+    MPC_LAND_SPEED below it, MPC_LAND_CRWL below MPC_LAND_ALT3; touchdown once at rest on the
+    ground for Land.T_CONTACT_S."""
     g = _guidance(MC, MPC_Z_VEL_MAX_DN=2.0, MPC_LAND_SPEED=0.7, MPC_LAND_ALT2=5.0)
     g.h_rest = 3.0                      # the resting height (home's ground is not at 0)
     land = Land(0.0, 0.0)
@@ -90,9 +91,11 @@ def test_the_landing_descends_at_mpc_z_vel_max_dn_then_below_mpc_land_alt2_at_mp
         raise AssertionError("no touchdown")
     assert g.landed == "ON_GROUND"
     high = [r for h, r in rates if 5.0 + 0.1 < h]
-    low = [r for h, r in rates if 0.1 < h < 5.0 - 0.1]
-    assert len(high) > 100 and len(low) > 100
+    low = [r for h, r in rates if 1.0 + 0.1 < h < 5.0 - 0.1]
+    crawl = [r for h, r in rates if 0.1 < h < 1.0 - 0.1]
+    assert len(high) > 100 and len(low) > 100 and len(crawl) > 50
     assert high == pytest.approx([2.0] * len(high)) and low == pytest.approx([0.7] * len(low))
+    assert crawl == pytest.approx([0.3] * len(crawl))
 
 
 @pytest.mark.parametrize("decel", [1.0, 2.0, 4.0])

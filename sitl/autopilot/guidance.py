@@ -53,6 +53,7 @@ class NavState:
     airspeed: float
     wind_n: float
     wind_e: float
+    tilt: float = 0.0           # rad: the hover thrust axis from the vertical (0: upright)
 
     @property
     def ground_speed(self) -> float:
@@ -111,6 +112,10 @@ class Airframe:
     def bank_max(self) -> float:
         return math.radians(35.0)
 
+    def trim_tilt(self) -> float:
+        """The hover thrust axis's tilt from the vertical in the controller's trim now (rad)."""
+        return 0.0
+
     def set_hover_target(self, ne: tuple[float, float] | None, speed: float) -> None:
         self.ctrl.hover_target = ne
         self.ctrl.hover_speed_m_s = speed
@@ -143,6 +148,10 @@ class TailsitterAirframe(Airframe):
 
     def bank_max(self) -> float:
         return self.ctrl.bank_max
+
+    def trim_tilt(self) -> float:
+        """Leaning into a steady wind in hover: 90 deg less the trim's pitch."""
+        return 0.5 * math.pi - self.ctrl.th_ref
 
 
 class TiltwingAirframe(Airframe):
@@ -322,14 +331,21 @@ class Transition(Task):
 @dataclass
 class Land(Task):
     """Vertical landing at ``(n, e)`` (None: here): over the point, down at ``MPC_Z_VEL_MAX_DN``,
-    the last ``MPC_LAND_ALT2`` m at ``MPC_LAND_SPEED``; touchdown when the vehicle is back at its
-    resting height with no vertical speed for 1 s; motors off then, disarmed ``COM_DISARM_LAND``
-    later."""
+    the last ``MPC_LAND_ALT2`` m at ``MPC_LAND_SPEED``, the last ``MPC_LAND_ALT3`` m at
+    ``MPC_LAND_CRWL`` (PX4's crawl near the ground); touchdown (PX4's land detector: ground
+    contact) when the vehicle is back at its resting height with no vertical speed for
+    ``T_CONTACT_S``: motors off at once (a tailsitter standing on its tail in a wind, still held
+    leaning into it and over its point by the controller, tipped onto its back and was dragged
+    over the ground by its motors for the second the detector waited), disarmed
+    ``COM_DISARM_LAND`` later.  Low in the landing (below ``MPC_LAND_ALT3``), a tilt of the
+    thrust axis beyond ``LNDMC_TIP_DEG`` from the hover trim's (tipping over on the ground) stops the
+    motors as well."""
     n: float | None = None
     e: float | None = None
     name: str = "land"
     t_still: float | None = None
     h_sp: float | None = None
+    T_CONTACT_S = 0.3
 
     def start(self, g, st):
         if self.n is None:
@@ -343,20 +359,32 @@ class Land(Task):
         if d > 2.5 and self.h_sp > g.h_rest + p["MPC_LAND_ALT2"]:
             g.hover_to(st, self.n, self.e, self.h_sp)          # over the point first
             return False
-        rate = p["MPC_LAND_SPEED"] if self.h_sp < g.h_rest + p["MPC_LAND_ALT2"] else p["MPC_Z_VEL_MAX_DN"]
+        if self.h_sp < g.h_rest + p["MPC_LAND_ALT3"]:
+            rate = p["MPC_LAND_CRWL"]
+        elif self.h_sp < g.h_rest + p["MPC_LAND_ALT2"]:
+            rate = p["MPC_LAND_SPEED"]
+        else:
+            rate = p["MPC_Z_VEL_MAX_DN"]
         self.h_sp = max(self.h_sp - rate * g.period_s, g.h_rest - 1.0)
         g.hover_to(st, self.n, self.e, self.h_sp, ramp=False)
+        low = st.h < g.h_rest + p["MPC_LAND_ALT3"]
+        if low and abs(st.tilt - g.air.trim_tilt()) > math.radians(p["LNDMC_TIP_DEG"]):
+            g.event(st.t, "Tip-over detected: motors off", 4)
+            return self._landed(g, st)
         still = st.h < g.h_rest + 0.25 and abs(st.vd) < 0.3
         if not still:
             self.t_still = None
         elif self.t_still is None:
             self.t_still = st.t
-        elif st.t - self.t_still >= 1.0:
-            g.landed = ON_GROUND
-            g.t_landed = st.t
-            g.event(st.t, "Landing detected")
-            return True
+        elif st.t - self.t_still >= self.T_CONTACT_S:
+            return self._landed(g, st)
         return False
+
+    def _landed(self, g, st):
+        g.landed = ON_GROUND
+        g.t_landed = st.t
+        g.event(st.t, "Landing detected")
+        return True
 
 
 # --- the state machine -----------------------------------------------------------------------------------

@@ -75,7 +75,7 @@ from .setpoints import Schedule
 
 NE = 16
 NU = 4
-TABLE_VERSION = 2     # 2: level decelerating back transition
+TABLE_VERSION = 3     # 2: level decelerating back transition; 3: the hover-in-wind table
 
 #: Bryson maxima: error state (see module doc) and inputs
 WEIGHTS = {
@@ -87,10 +87,15 @@ WEIGHTS = {
     "du_nd": [0.25, 0.25, 0.5, 0.5],     # motors, elevons
 }
 
+#: Bryson maxima of the hover (the hover-in-wind table, :func:`hover_wind_points`): the position
+#: and velocity held tighter than in the corridor (1 m, 0.7 m/s): the corridor's (4 m along the
+#: track, 1 m/s) left a hover in 5 m/s of wind and light turbulence +-2-3 m off its point
+HOVER_WEIGHTS = dict(WEIGHTS, pos_m=[1.0, 1.0, 1.0], vel_m_s=[0.7, 0.7, 0.5])
+
 DEFAULTS = {"v_max_m_s": 20.0, "dv_m_s": 1.0, "altitude_m": 100.0, "a_front_m_s2": 6.0,
             "a_back_m_s2": -1.5, "v_back_m_s": 17.0, "v_full_climb_m_s": 7.0, "gamma_full_deg": 0.0,
-            "a_back_low_m_s2": -1.5,
-            "weights": WEIGHTS, "version": TABLE_VERSION}
+            "a_back_low_m_s2": -1.5, "v_wind_max_m_s": 12.0,
+            "weights": WEIGHTS, "hover_weights": HOVER_WEIGHTS, "version": TABLE_VERSION}
 
 
 # --------------------------------------------------------------------------------------------
@@ -219,6 +224,29 @@ def trim_corridor(vehicle, v_max: float = 20.0, dv: float = 1.0, altitude_m: flo
             "i_back": np.array(i_back)}
 
 
+def hover_wind_points(vehicle, v_max: float = 12.0, dv: float = 1.0, altitude_m: float = 100.0,
+                      tol: float = 1e-10) -> dict[str, np.ndarray]:
+    """The hover-in-wind trims: hovering over a point, nose into a steady wind of ``V`` m/s, is
+    level unaccelerated flight at airspeed ``V`` (the trims are air-relative), so these are the level
+    equilibria continued upwards from hover (0 m/s, pitch 90 deg) to ``v_max`` in steps of ``dv``:
+    up to 3 m/s they are the hover branch's points, above it the stalled-wing equilibria that the
+    corridor's transitions do not use (pitch 59 deg and the elevons at -0.53 at 5 m/s, 41 deg and
+    -0.62 at 8 m/s).  ``speed (m)``, ``pitch (m)``, ``u (m x 4)``, ``residual (m)``; the list ends
+    where the continuation finds no equilibrium within ``tol``."""
+    speeds, pitch, u, resid = [], [], [], []
+    z = np.array([0.5 * math.pi, 0.5, 0.0])
+    for V in np.round(np.arange(0.0, v_max + 0.5 * dv, dv), 9):
+        zs, r = _best(vehicle, float(V), [z], altitude_m)
+        if r > tol:
+            break
+        speeds.append(float(V))
+        pitch.append(zs[0])
+        u.append((zs[1], zs[1], zs[2], zs[2]))
+        resid.append(r)
+        z = zs
+    return {"speed": np.array(speeds), "pitch": np.array(pitch), "u": np.array(u), "residual": np.array(resid)}
+
+
 # --------------------------------------------------------------------------------------------
 # linearisation and LQR
 # --------------------------------------------------------------------------------------------
@@ -277,7 +305,16 @@ def build_tables(vehicle, settings: dict | None = None) -> dict[str, np.ndarray]
             A, B = error_model(vehicle, cor["speed"][i], cor["pitch"][b, i], cor["u"][b, i],
                                s["altitude_m"], cor["gamma"][b, i])
             K[b, i], _, poles[b, i] = lqr(A, B, Q, R)
-    return dict(cor, K=K, poles=poles)
+    hw = hover_wind_points(vehicle, s["v_wind_max_m_s"], s["dv_m_s"], s["altitude_m"])
+    m = len(hw["speed"])
+    Q, R = bryson(s["hover_weights"])
+    Kw = np.zeros((m, NU, NE))
+    poles_w = np.zeros((m, NE), dtype=complex)
+    for i in range(m):
+        A, B = error_model(vehicle, hw["speed"][i], hw["pitch"][i], hw["u"][i], s["altitude_m"])
+        Kw[i], _, poles_w[i] = lqr(A, B, Q, R)
+    return dict(cor, K=K, poles=poles, wind_speed=hw["speed"], wind_pitch=hw["pitch"], wind_u=hw["u"],
+                wind_residual=hw["residual"], wind_K=Kw, wind_poles=poles_w)
 
 
 def gain_tables(vehicle, settings: dict | None = None) -> tuple[dict[str, np.ndarray], bool]:
@@ -342,7 +379,8 @@ class TailsitterController:
                  accel_m_s2: float = 1.5, decel_m_s2: float = 1.0, climb_rate_m_s: float = 2.0,
                  heading_rate_deg_s: float = 15.0, leash_m: float = 6.0, switch_m_s: float | None = None,
                  back_lead_m_s: float = 1.5, bank_max_deg: float = 35.0, ki_z_per_s: float = 0.3,
-                 ki_xy_per_s: float = 0.15, i_max_m: float = 4.0, weathervane: bool = True):
+                 ki_xy_per_s: float = 0.15, i_max_m: float = 4.0, weathervane: bool = True,
+                 vw_rate_m_s2: float = 1.0):
         if physics_rate_hz % control_rate_hz:
             raise ValueError("physics_rate_hz must be a multiple of control_rate_hz")
         tables, self.cache_hit = gain_tables(vehicle, settings)
@@ -371,6 +409,14 @@ class TailsitterController:
         self.a_back = [min(acc1[min(k + 1, self.n - 1)], -0.5) for k in range(self.n)]
         self.U = np.ascontiguousarray(tables["u"])            # 2 x n x 4
         self.K = np.ascontiguousarray(tables["K"])            # 2 x n x 4 x 16
+        # hover in a steady wind: the level equilibrium at the head wind's speed (hover_wind_points)
+        self.Uw = np.ascontiguousarray(tables["wind_u"])      # m x 4
+        self.Kw = np.ascontiguousarray(tables["wind_K"])      # m x 4 x 16
+        self.pitch_w = list(map(float, tables["wind_pitch"]))
+        self.vw_max = float(tables["wind_speed"][-1])
+        self.vw = 0.0                   # the head wind the hover trim is scheduled on, m/s
+        self.th_ref = 0.5 * math.pi     # the reference pitch now (rad)
+        self.vw_rate = vw_rate_m_s2
         self.scale = [float(a.scale) for a in vehicle.actuators]
         self.u_lo = [float(a.cmd_min) for a in vehicle.actuators]
         self.u_hi = [float(a.cmd_max) for a in vehicle.actuators]
@@ -480,6 +526,10 @@ class TailsitterController:
             if v == self.v_back:
                 self.mode = 2
         elif vt > v:
+            if v == 0.0 and self.vw > 0.0:
+                # leaving a hover in a head wind: the vehicle already flies through the air at vw,
+                # on the hover branch's trim for it (up to v_lo they are the same points)
+                v = min(self.vw, self.v_lo, vt)
             v = min(v + self.acc * dt, vt)
             if v >= self.v_lo and vt > self.v_lo and v < self.v_hi:
                 v = self.v_lo
@@ -527,6 +577,7 @@ class TailsitterController:
         self.mode = 0
         self.pn, self.pe, self.pd = float(x[0]), float(x[1]), float(x[2])
         self.hovering = self.v_ref == 0.0
+        self.vw = 0.0
         self._first = True
         self._key = None
         self.psi_rate = 0.0
@@ -549,12 +600,11 @@ class TailsitterController:
             psi_t = self.head_s.value(t)
             wn0, we0 = self.wind[0], self.wind[1]
             if self.weathervane and self.mode == 0 and self.v_ref == 0.0 and wn0 * wn0 + we0 * we0 > 1.0:
-                # hovering in a wind: turn the wing's face to it (nose or tail heading along the
-                # wind, whichever is nearer), as PX4's weathervane does; in a quartering wind the
-                # hover otherwise rocks in pitch (+-3 m)
-                psi_w = math.atan2(we0, wn0)
-                a = (psi_w - self.psi + math.pi) % (2.0 * math.pi) - math.pi
-                psi_t = psi_w if abs(a) <= 0.5 * math.pi else psi_w + math.pi
+                # hovering in a wind: turn the nose into it, as PX4's weathervane does (in a
+                # quartering wind the hover otherwise rocks in pitch, +-3 m), so that the hover
+                # is the level equilibrium at the head wind's airspeed (hover_wind_points: the
+                # trims and gains the hover is scheduled on; leaning back into a tail wind has none)
+                psi_t = math.atan2(we0, wn0) + math.pi
             dpsi = psi_t - self.psi
             dpsi = (dpsi + math.pi) % (2.0 * math.pi) - math.pi
             lim = self.head_rate * dt
@@ -575,10 +625,30 @@ class TailsitterController:
         f = sidx - i
         th = self.pitch[b][i] + f * (self.pitch[b][i + 1] - self.pitch[b][i])
         ga = self.gamma[b][i] + f * (self.gamma[b][i + 1] - self.gamma[b][i])
-        key = (b, i, f)
+        # hovering (V_ref = 0, no transit) in a steady wind: the trim and gains of the level
+        # equilibrium at the head wind's speed (the vehicle holds its place over the ground, so
+        # it flies through the air at that speed), scheduled on the mean wind along the heading,
+        # rate limited (vw_rate) so that the attitude reference leans into the wind smoothly
+        if V == 0.0 and self.mode == 0:
+            hw = -(self.wind[0] * math.cos(self.psi) + self.wind[1] * math.sin(self.psi))
+            hw = min(max(hw, 0.0), self.vw_max)
+            lim = self.vw_rate * dt
+            self.vw += min(max(hw - self.vw, -lim), lim)
+        else:
+            self.vw = 0.0
+        if V == 0.0 and self.mode == 0:
+            sidx = self.vw / self.dv
+            i = min(int(sidx), len(self.pitch_w) - 2)
+            f = sidx - i
+            th = self.pitch_w[i] + f * (self.pitch_w[i + 1] - self.pitch_w[i])
+            ga = 0.0
+            key = (2, i, f)
+            Kb, Ub = self.Kw, self.Uw
+        else:
+            key = (b, i, f)
+            Kb, Ub = self.K[b], self.U[b]
         if key != self._key:          # gains/trim change only while the reference speed moves
             self._key = key
-            Kb, Ub = self.K[b], self.U[b]
             np.subtract(Kb[i + 1], Kb[i], out=self._Ki)
             self._Ki *= f
             self._Ki += Kb[i]
@@ -586,6 +656,7 @@ class TailsitterController:
             self._ui *= f
             self._ui += Ub[i]
             self._uil = self._ui.tolist()
+        self.th_ref = th
         # reference velocity (heading frame) and position
         cps, sps = math.cos(self.psi), math.sin(self.psi)
         d_target = -self.alt_s.value(t)
