@@ -570,6 +570,12 @@ class TailsitterController:
         c, s = math.cos(self.psi), math.sin(self.psi)
         v_along = c * x[3] + s * x[4]
         v = min(max(v_along, 0.0), self.v_max)
+        if v <= self.v_lo:
+            # slow: a hover (over this point; its trim takes the wind up). A tailsitter that a
+            # wind pushes over the ground before its take-off (8 m/s: 2.3 m/s of sliding) began
+            # on the hover branch at that ground speed, its reference moving with the air, and
+            # was tipped over as it lifted off
+            v = 0.0
         if self.v_lo < v < self.v_hi:
             v = self.v_hi if v > 0.5 * (self.v_lo + self.v_hi) else self.v_lo
         self.v_ref = v
