@@ -24,15 +24,7 @@ from vehicle_models import state as S
 from vehicle_models.frames import euler_to_quat
 from vehicle_models.tailsitter import Tailsitter
 
-PHYS_HZ = 1000
-
-
-@pytest.fixture(scope="module")
-def cache_env(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("VTOL_SITL_CACHE", str(tmp_path_factory.mktemp("gains")))
-    yield
-    mp.undo()
+from test_tailsitter_ctrl import PHYS_HZ, cache_env  # noqa: F401  (the fixture: a fresh gain cache)
 
 
 @pytest.fixture(scope="module")
