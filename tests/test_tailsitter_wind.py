@@ -56,15 +56,16 @@ def _step(v, wf, x, u, n, t):
 
 
 def test_the_hover_in_wind_trims_are_level_equilibria_and_their_closed_loops_stable(tables, cache_env):
-    """Hovering over a point nose into a wind of V m/s is level flight at airspeed V: the table's
-    points are trims (residual < 1e-10) up to 12 m/s, leaning further as the wind grows, and the
+    """Hovering over a point in a head (tail) wind of V m/s is level flight at airspeed V (-V): the
+    table's points are trims (residual < 1e-10) up to +-12 m/s, leaning further as the wind grows, and the
     hover's LQR at each is stable with margin.  The calm hover's gains (the only ones flown before)
     at the 3 m/s lean are not: a mode at +0.33 +- 0.54j 1/s (11.7 s period), the rocking seen."""
     v = Tailsitter()
     sp, pitch = tables["wind_speed"], np.degrees(tables["wind_pitch"])
-    assert sp[0] == 0.0 and sp[-1] >= 10.0
+    assert sp[0] == -sp[-1] and sp[-1] >= 10.0
     assert np.all(tables["wind_residual"] < 1e-10)
-    assert pitch[0] == pytest.approx(90.0) and 55.0 < pitch[sp == 5.0][0] < 63.0 and pitch[-1] < 45.0
+    assert pitch[sp == 0.0][0] == pytest.approx(90.0) and 55.0 < pitch[sp == 5.0][0] < 63.0 and pitch[-1] < 45.0
+    np.testing.assert_allclose(pitch[::-1], 180.0 - pitch, atol=0.5)    # a tail wind: leaning back
     assert np.all(tables["wind_poles"].real < -0.1)
     for i in range(len(sp)):
         A, B = tc.error_model(v, sp[i], tables["wind_pitch"][i], tables["wind_u"][i])
@@ -76,8 +77,8 @@ def test_the_hover_in_wind_trims_are_level_equilibria_and_their_closed_loops_sta
 
 @pytest.mark.parametrize("frm_deg, seed", [(127.0, 3), (0.0, 1)])
 def test_hovering_in_5_m_s_of_wind_and_light_turbulence_holds_its_point(tables, frm_deg, seed):
-    """At 20 m in 5 m/s of wind and MIL-F-8785C light turbulence, the hover (turned nose into the
-    wind, its trim scheduled on the head wind) stays within 1.5 m of its point, 0.6 m rms, once
+    """At 20 m in 5 m/s of wind and MIL-F-8785C light turbulence, the hover (its face turned to the
+    wind, its trim scheduled on the head or tail wind) stays within 1.5 m of its point, 0.6 m rms, once
     settled (20-50 s).  Before: 2.1 and 2.7 m, 1.3 and 1.1 m rms (the calm trim, the corridor's
     loose hover weights)."""
     v, wf = _windy(frm_deg, 5.0, "light", seed)
@@ -96,7 +97,7 @@ def test_hovering_in_5_m_s_of_wind_and_light_turbulence_holds_its_point(tables, 
             d.append(math.hypot(x[0], x[1]))
     d = np.array(d)
     assert d.max() < 1.5 and math.sqrt(np.mean(d ** 2)) < 0.6
-    assert ctrl.vw == pytest.approx(5.0, abs=0.3)        # scheduled on the head wind
+    assert abs(ctrl.vw) == pytest.approx(5.0, abs=0.3)   # scheduled on the head (tail) wind
 
 
 def _take_off_hover_land(frm_deg: float, speed: float, turbulence: str | None, seed: int,

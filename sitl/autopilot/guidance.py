@@ -150,8 +150,9 @@ class TailsitterAirframe(Airframe):
         return self.ctrl.bank_max
 
     def trim_tilt(self) -> float:
-        """Leaning into a steady wind in hover: 90 deg less the trim's pitch."""
-        return 0.5 * math.pi - self.ctrl.th_ref
+        """Leaning into a steady wind in hover: the trim's pitch from 90 deg (forwards into a head
+        wind, backwards into a tail wind)."""
+        return abs(0.5 * math.pi - self.ctrl.th_ref)
 
 
 class TiltwingAirframe(Airframe):

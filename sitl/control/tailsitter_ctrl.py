@@ -109,7 +109,7 @@ def _trim_state(vehicle, speed: float, theta: float, u: np.ndarray, altitude_m: 
 
 
 def solve_point(vehicle, speed: float, z0, altitude_m: float = 100.0, accel: float = 0.0,
-                gamma: float = 0.0):
+                gamma: float = 0.0, pitch_max: float = 1.75):
     """``(theta, u_m, u_e)`` for straight wings-level flight at ``speed`` on flight-path angle
     ``gamma`` (climb positive) with path acceleration ``accel`` (m/s^2 along the velocity).
 
@@ -124,16 +124,16 @@ def solve_point(vehicle, speed: float, z0, altitude_m: float = 100.0, accel: flo
         d = vehicle.derivatives(0.0, _trim_state(vehicle, speed, z[0], u, altitude_m, gamma), u)
         return np.r_[d[3] - accel * c, d[4], d[5] + accel * s, d[10:13]]
 
-    sol = least_squares(res, np.clip(z0, [-0.3, 0.0, -1.0], [1.75, 1.0, 1.0]),
-                        bounds=([-0.3, 0.0, -1.0], [1.75, 1.0, 1.0]), method="trf",
+    lo, hi = [-0.3, 0.0, -1.0], [pitch_max, 1.0, 1.0]
+    sol = least_squares(res, np.clip(z0, lo, hi), bounds=(lo, hi), method="trf",
                         xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=400)
     return sol.x, float(np.linalg.norm(sol.fun))
 
 
-def _best(vehicle, V, starts, altitude_m, accel=0.0, gamma=0.0):
+def _best(vehicle, V, starts, altitude_m, accel=0.0, gamma=0.0, pitch_max=1.75):
     best = None
     for z0 in starts:
-        zs, r = solve_point(vehicle, V, np.asarray(z0, dtype=float), altitude_m, accel, gamma)
+        zs, r = solve_point(vehicle, V, np.asarray(z0, dtype=float), altitude_m, accel, gamma, pitch_max)
         if best is None or r < best[1]:
             best = (zs, r)
         if r < 1e-12:
@@ -226,25 +226,28 @@ def trim_corridor(vehicle, v_max: float = 20.0, dv: float = 1.0, altitude_m: flo
 
 def hover_wind_points(vehicle, v_max: float = 12.0, dv: float = 1.0, altitude_m: float = 100.0,
                       tol: float = 1e-10) -> dict[str, np.ndarray]:
-    """The hover-in-wind trims: hovering over a point, nose into a steady wind of ``V`` m/s, is
-    level unaccelerated flight at airspeed ``V`` (the trims are air-relative), so these are the level
-    equilibria continued upwards from hover (0 m/s, pitch 90 deg) to ``v_max`` in steps of ``dv``:
-    up to 3 m/s they are the hover branch's points, above it the stalled-wing equilibria that the
+    """The hover-in-wind trims: hovering over a point in a steady wind whose head-wind component
+    (along the heading) is ``V`` m/s is level unaccelerated flight at airspeed ``V`` (the trims are
+    air-relative; ``V < 0``: a tail wind, flown backwards), so these are the level equilibria
+    continued both ways from hover (0 m/s, pitch 90 deg) to ``+-v_max`` in steps of ``dv``: up to
+    3 m/s they are the hover branch's points, above it the stalled-wing equilibria that the
     corridor's transitions do not use (pitch 59 deg and the elevons at -0.53 at 5 m/s, 41 deg and
-    -0.62 at 8 m/s).  ``speed (m)``, ``pitch (m)``, ``u (m x 4)``, ``residual (m)``; the list ends
-    where the continuation finds no equilibrium within ``tol``."""
-    speeds, pitch, u, resid = [], [], [], []
-    z = np.array([0.5 * math.pi, 0.5, 0.0])
-    for V in np.round(np.arange(0.0, v_max + 0.5 * dv, dv), 9):
-        zs, r = _best(vehicle, float(V), [z], altitude_m)
-        if r > tol:
-            break
-        speeds.append(float(V))
-        pitch.append(zs[0])
-        u.append((zs[1], zs[1], zs[2], zs[2]))
-        resid.append(r)
-        z = zs
-    return {"speed": np.array(speeds), "pitch": np.array(pitch), "u": np.array(u), "residual": np.array(resid)}
+    -0.62 at 8 m/s; backwards 121 and 139 deg, +0.53 and +0.62).  ``speed (m)`` from ``-v_max`` up,
+    ``pitch (m)``, ``u (m x 4)``, ``residual (m)``.  Raises if a point has no equilibrium within
+    ``tol`` (the table is interpolated over its whole range)."""
+    out = {}
+    for sgn in (1.0, -1.0):
+        z = np.array([0.5 * math.pi, 0.5, 0.0])
+        for V in np.round(np.arange(0.0, v_max + 0.5 * dv, dv), 9):
+            zs, r = _best(vehicle, sgn * float(V), [z], altitude_m, pitch_max=math.pi - 0.3)
+            if r > tol:
+                raise RuntimeError(f"no hover-in-wind trim at {sgn * V:g} m/s (residual {r:.1e})")
+            out[sgn * float(V)] = (zs, r)
+            z = zs
+    speeds = sorted(out)
+    return {"speed": np.array(speeds), "pitch": np.array([out[V][0][0] for V in speeds]),
+            "u": np.array([(out[V][0][1], out[V][0][1], out[V][0][2], out[V][0][2]) for V in speeds]),
+            "residual": np.array([out[V][1] for V in speeds])}
 
 
 # --------------------------------------------------------------------------------------------
@@ -413,7 +416,7 @@ class TailsitterController:
         self.Uw = np.ascontiguousarray(tables["wind_u"])      # m x 4
         self.Kw = np.ascontiguousarray(tables["wind_K"])      # m x 4 x 16
         self.pitch_w = list(map(float, tables["wind_pitch"]))
-        self.vw_max = float(tables["wind_speed"][-1])
+        self.vw_max = float(tables["wind_speed"][-1])     # the table runs from -vw_max to vw_max
         self.vw = 0.0                   # the head wind the hover trim is scheduled on, m/s
         self.th_ref = 0.5 * math.pi     # the reference pitch now (rad)
         self.vw_rate = vw_rate_m_s2
@@ -437,6 +440,7 @@ class TailsitterController:
         self.hover_target: tuple[float, float] | None = None
         self.hover_speed_m_s, self.hover_accel_m_s2 = 2.0, 1.0
         self._hv = [0.0, 0.0]
+        self._was_hover = False
         self.e = np.zeros(NE)
         self._Ki = np.zeros((NU, NE))
         self._ui = np.zeros(NU)
@@ -526,7 +530,7 @@ class TailsitterController:
             if v == self.v_back:
                 self.mode = 2
         elif vt > v:
-            if v == 0.0 and self.vw > 0.0:
+            if v == 0.0 and self.vw > 0.0 and vt > 0.0:
                 # leaving a hover in a head wind: the vehicle already flies through the air at vw,
                 # on the hover branch's trim for it (up to v_lo they are the same points)
                 v = min(self.vw, self.v_lo, vt)
@@ -584,6 +588,7 @@ class TailsitterController:
         self.pn, self.pe, self.pd = float(x[0]), float(x[1]), float(x[2])
         self.hovering = self.v_ref == 0.0
         self.vw = 0.0
+        self._was_hover = False
         self._first = True
         self._key = None
         self.psi_rate = 0.0
@@ -606,11 +611,13 @@ class TailsitterController:
             psi_t = self.head_s.value(t)
             wn0, we0 = self.wind[0], self.wind[1]
             if self.weathervane and self.mode == 0 and self.v_ref == 0.0 and wn0 * wn0 + we0 * we0 > 1.0:
-                # hovering in a wind: turn the nose into it, as PX4's weathervane does (in a
-                # quartering wind the hover otherwise rocks in pitch, +-3 m), so that the hover
-                # is the level equilibrium at the head wind's airspeed (hover_wind_points: the
-                # trims and gains the hover is scheduled on; leaning back into a tail wind has none)
-                psi_t = math.atan2(we0, wn0) + math.pi
+                # hovering in a wind: turn the wing's face to it (nose or tail heading along the
+                # wind, whichever is nearer), as PX4's weathervane does; in a quartering wind the
+                # hover otherwise rocks in pitch (+-3 m).  The hover is then the level equilibrium
+                # at the head (or tail) wind's airspeed (hover_wind_points), leaning into it
+                psi_w = math.atan2(we0, wn0)
+                a = (psi_w - self.psi + math.pi) % (2.0 * math.pi) - math.pi
+                psi_t = psi_w if abs(a) <= 0.5 * math.pi else psi_w + math.pi
             dpsi = psi_t - self.psi
             dpsi = (dpsi + math.pi) % (2.0 * math.pi) - math.pi
             lim = self.head_rate * dt
@@ -637,13 +644,13 @@ class TailsitterController:
         # rate limited (vw_rate) so that the attitude reference leans into the wind smoothly
         if V == 0.0 and self.mode == 0:
             hw = -(self.wind[0] * math.cos(self.psi) + self.wind[1] * math.sin(self.psi))
-            hw = min(max(hw, 0.0), self.vw_max)
+            hw = min(max(hw, -self.vw_max), self.vw_max)
             lim = self.vw_rate * dt
             self.vw += min(max(hw - self.vw, -lim), lim)
         else:
             self.vw = 0.0
         if V == 0.0 and self.mode == 0:
-            sidx = self.vw / self.dv
+            sidx = (self.vw + self.vw_max) / self.dv
             i = min(int(sidx), len(self.pitch_w) - 2)
             f = sidx - i
             th = self.pitch_w[i] + f * (self.pitch_w[i + 1] - self.pitch_w[i])
@@ -678,10 +685,29 @@ class TailsitterController:
         moving = V > 0.0
         vref_n = cps * vh_ref + (wn if moving else 0.0)
         vref_e = sps * vh_ref + (we if moving else 0.0)
-        if self.hover_target is not None and not moving and not in_transit and dt > 0.0:
-            vref_n, vref_e = self._hover_velocity(dt)
+        hover = not moving and not in_transit
+        if hover and dt > 0.0:
+            if not self._was_hover:
+                # the hover begins (a back transition's end, a take-off): its reference starts at
+                # the vehicle's ground velocity and brakes at hover_accel_m_s2, as a multicopter's
+                # does; held over the ground at once, a tailsitter drifting with 8 m/s of cross
+                # wind at the end of its transit met an 8 m/s velocity error on the hover's gains
+                # and tumbled (94 deg of roll, 96 m lost)
+                self._hv[0], self._hv[1] = vn, ve
+            if self.hover_target is not None:
+                vref_n, vref_e = self._hover_velocity(dt)
+            else:
+                lim = self.hover_accel_m_s2 * dt
+                hv = self._hv
+                sp = math.hypot(hv[0], hv[1])
+                k = max(sp - lim, 0.0) / sp if sp > 0.0 else 0.0
+                hv[0] *= k
+                hv[1] *= k
+                vref_n, vref_e = hv[0], hv[1]
         else:
             self._hv[0] = self._hv[1] = 0.0
+        if dt > 0.0:
+            self._was_hover = hover
         self.pn += vref_n * dt
         self.pe += vref_e * dt
         self.pd += vd_ref * dt
