@@ -235,3 +235,17 @@ def test_a_loiters_radius_and_direction_are_its_items(command, p1, p2, p3):
     assert (lo.n, lo.e, lo.alt_m) == pytest.approx((100.0, 50.0, 40.0), abs=0.01)
     assert lo.time_s == (p1 if command == 19 else 0.0 if command == 31 else None)
     assert lo.turns == (p1 if command == 18 else None)
+
+
+def test_a_turn_before_a_transition_suspends_the_weathervane_and_a_hover_restores_it():
+    """NAV_VTOL_TAKEOFF's turn to the first leg is an explicit heading: the tailsitter's weathervane
+    (which holds its face to the wind in hover) yields to it, or the turn waits for ever (a plan in
+    5 m/s from 45 deg: "mission finished: not within 600 s"); the next hover gives it back."""
+    from sitl.autopilot.mission import _Turn
+    g = _guidance(MC)
+    g.air.ctrl.weathervane_suspended = False
+    turn = _Turn(0.5)
+    assert not turn.step(g, _st(yaw=0.0, airspeed=0.0))
+    assert g.air.ctrl.weathervane_suspended and g.air.heading.v != 0.0
+    g.hover_to(_st(airspeed=0.0), 0.0, 0.0, 30.0)
+    assert not g.air.ctrl.weathervane_suspended

@@ -116,6 +116,11 @@ class Airframe:
         """The hover thrust axis's tilt from the vertical in the controller's trim now (rad)."""
         return 0.0
 
+    def suspend_weathervane(self, on: bool) -> None:
+        """An explicit heading in hover (``on``): the controller's weathervane, if it has one, yields."""
+        if hasattr(self.ctrl, "weathervane_suspended"):
+            self.ctrl.weathervane_suspended = on
+
     def set_hover_target(self, ne: tuple[float, float] | None, speed: float) -> None:
         self.ctrl.hover_target = ne
         self.ctrl.hover_speed_m_s = speed
@@ -469,6 +474,7 @@ class Guidance:
         ``sqrt(2 a (d - 1))``, the hover target doing the last metres."""
         v = min(speed or self.mc_speed or self.air.mc_speed_max(), self.air.mc_speed_max())
         self.air.set_hover_target((n, e), v)
+        self.air.suspend_weathervane(False)
         heading, forward = self.heading_now(st), 0.0
         d = math.hypot(n - st.n, e - st.e)
         if self.air.TRAVEL_BY_HEADING and d > 3.0:

@@ -247,5 +247,9 @@ class _Turn(Task):
             return True
         tgt = g.air.ctrl.hover_target or (st.n, st.e)
         g.air.set_hover_target(tgt, g.air.mc_speed_max())
+        # the turn is an explicit heading: the weathervane yields (it held the tailsitter's face to
+        # a wind from 45 deg and this turn to the first leg, north, waited for ever: "mission
+        # finished: not within 600 s")
+        g.air.suspend_weathervane(True)
         g._set(st, 0.0, g.alt_hold, self.heading)
         return abs(math.remainder(st.yaw - self.heading, 2.0 * math.pi)) < math.radians(5.0)

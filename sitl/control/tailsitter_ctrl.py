@@ -405,6 +405,7 @@ class TailsitterController:
         self.i_pos = [0.0, 0.0, 0.0]          # position error integrals (heading frame), m s x ki
         self.ki_z, self.ki_xy, self.i_max = ki_z_per_s, ki_xy_per_s, i_max_m
         self.weathervane = weathervane
+        self.weathervane_suspended = False      # a guidance's explicit heading (a turn before a transition)
         self.a_transit = (float(tables["accel"][0, int(tables["i_lo"]) + 1]),
                           float(tables["accel"][1, int(tables["i_lo"]) + 1]))
         # back-transit path acceleration per interval [V_i, V_i+1): that of the point above
@@ -610,7 +611,8 @@ class TailsitterController:
             self._advance_speed(t, dt)
             psi_t = self.head_s.value(t)
             wn0, we0 = self.wind[0], self.wind[1]
-            if self.weathervane and self.mode == 0 and self.v_ref == 0.0 and wn0 * wn0 + we0 * we0 > 1.0:
+            if (self.weathervane and not self.weathervane_suspended and self.mode == 0 and self.v_ref == 0.0
+                    and wn0 * wn0 + we0 * we0 > 1.0):
                 # hovering in a wind: turn the wing's face to it (nose or tail heading along the
                 # wind, whichever is nearer), as PX4's weathervane does; in a quartering wind the
                 # hover otherwise rocks in pitch (+-3 m).  The hover is then the level equilibrium
