@@ -75,7 +75,7 @@ from .setpoints import Schedule
 
 NE = 16
 NU = 4
-TABLE_VERSION = 2     # 2: level decelerating back transition
+TABLE_VERSION = 3     # 2: level decelerating back transition; 3: the hover-in-wind table
 
 #: Bryson maxima: error state (see module doc) and inputs
 WEIGHTS = {
@@ -87,10 +87,15 @@ WEIGHTS = {
     "du_nd": [0.25, 0.25, 0.5, 0.5],     # motors, elevons
 }
 
+#: Bryson maxima of the hover (the hover-in-wind table, :func:`hover_wind_points`): the position
+#: and velocity held tighter than in the corridor (1 m, 0.7 m/s): the corridor's (4 m along the
+#: track, 1 m/s) left a hover in 5 m/s of wind and light turbulence +-2-3 m off its point
+HOVER_WEIGHTS = dict(WEIGHTS, pos_m=[1.0, 1.0, 1.0], vel_m_s=[0.7, 0.7, 0.5])
+
 DEFAULTS = {"v_max_m_s": 20.0, "dv_m_s": 1.0, "altitude_m": 100.0, "a_front_m_s2": 6.0,
             "a_back_m_s2": -1.5, "v_back_m_s": 17.0, "v_full_climb_m_s": 7.0, "gamma_full_deg": 0.0,
-            "a_back_low_m_s2": -1.5,
-            "weights": WEIGHTS, "version": TABLE_VERSION}
+            "a_back_low_m_s2": -1.5, "v_wind_max_m_s": 12.0,
+            "weights": WEIGHTS, "hover_weights": HOVER_WEIGHTS, "version": TABLE_VERSION}
 
 
 # --------------------------------------------------------------------------------------------
@@ -104,7 +109,7 @@ def _trim_state(vehicle, speed: float, theta: float, u: np.ndarray, altitude_m: 
 
 
 def solve_point(vehicle, speed: float, z0, altitude_m: float = 100.0, accel: float = 0.0,
-                gamma: float = 0.0):
+                gamma: float = 0.0, pitch_max: float = 1.75):
     """``(theta, u_m, u_e)`` for straight wings-level flight at ``speed`` on flight-path angle
     ``gamma`` (climb positive) with path acceleration ``accel`` (m/s^2 along the velocity).
 
@@ -119,16 +124,16 @@ def solve_point(vehicle, speed: float, z0, altitude_m: float = 100.0, accel: flo
         d = vehicle.derivatives(0.0, _trim_state(vehicle, speed, z[0], u, altitude_m, gamma), u)
         return np.r_[d[3] - accel * c, d[4], d[5] + accel * s, d[10:13]]
 
-    sol = least_squares(res, np.clip(z0, [-0.3, 0.0, -1.0], [1.75, 1.0, 1.0]),
-                        bounds=([-0.3, 0.0, -1.0], [1.75, 1.0, 1.0]), method="trf",
+    lo, hi = [-0.3, 0.0, -1.0], [pitch_max, 1.0, 1.0]
+    sol = least_squares(res, np.clip(z0, lo, hi), bounds=(lo, hi), method="trf",
                         xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=400)
     return sol.x, float(np.linalg.norm(sol.fun))
 
 
-def _best(vehicle, V, starts, altitude_m, accel=0.0, gamma=0.0):
+def _best(vehicle, V, starts, altitude_m, accel=0.0, gamma=0.0, pitch_max=1.75):
     best = None
     for z0 in starts:
-        zs, r = solve_point(vehicle, V, np.asarray(z0, dtype=float), altitude_m, accel, gamma)
+        zs, r = solve_point(vehicle, V, np.asarray(z0, dtype=float), altitude_m, accel, gamma, pitch_max)
         if best is None or r < best[1]:
             best = (zs, r)
         if r < 1e-12:
@@ -219,6 +224,32 @@ def trim_corridor(vehicle, v_max: float = 20.0, dv: float = 1.0, altitude_m: flo
             "i_back": np.array(i_back)}
 
 
+def hover_wind_points(vehicle, v_max: float = 12.0, dv: float = 1.0, altitude_m: float = 100.0,
+                      tol: float = 1e-10) -> dict[str, np.ndarray]:
+    """The hover-in-wind trims: hovering over a point in a steady wind whose head-wind component
+    (along the heading) is ``V`` m/s is level unaccelerated flight at airspeed ``V`` (the trims are
+    air-relative; ``V < 0``: a tail wind, flown backwards), so these are the level equilibria
+    continued both ways from hover (0 m/s, pitch 90 deg) to ``+-v_max`` in steps of ``dv``: up to
+    3 m/s they are the hover branch's points, above it the stalled-wing equilibria that the
+    corridor's transitions do not use (pitch 59 deg and the elevons at -0.53 at 5 m/s, 41 deg and
+    -0.62 at 8 m/s; backwards 121 and 139 deg, +0.53 and +0.62).  ``speed (m)`` from ``-v_max`` up,
+    ``pitch (m)``, ``u (m x 4)``, ``residual (m)``.  Raises if a point has no equilibrium within
+    ``tol`` (the table is interpolated over its whole range)."""
+    out = {}
+    for sgn in (1.0, -1.0):
+        z = np.array([0.5 * math.pi, 0.5, 0.0])
+        for V in np.round(np.arange(0.0, v_max + 0.5 * dv, dv), 9):
+            zs, r = _best(vehicle, sgn * float(V), [z], altitude_m, pitch_max=math.pi - 0.3)
+            if r > tol:
+                raise RuntimeError(f"no hover-in-wind trim at {sgn * V:g} m/s (residual {r:.1e})")
+            out[sgn * float(V)] = (zs, r)
+            z = zs
+    speeds = sorted(out)
+    return {"speed": np.array(speeds), "pitch": np.array([out[V][0][0] for V in speeds]),
+            "u": np.array([(out[V][0][1], out[V][0][1], out[V][0][2], out[V][0][2]) for V in speeds]),
+            "residual": np.array([out[V][1] for V in speeds])}
+
+
 # --------------------------------------------------------------------------------------------
 # linearisation and LQR
 # --------------------------------------------------------------------------------------------
@@ -278,7 +309,16 @@ def build_tables(vehicle, settings: dict | None = None) -> dict[str, np.ndarray]
             A, B = error_model(vehicle, cor["speed"][i], cor["pitch"][b, i], cor["u"][b, i],
                                s["altitude_m"], cor["gamma"][b, i])
             K[b, i], _, poles[b, i] = lqr(A, B, Q, R)
-    return dict(cor, K=K, poles=poles)
+    hw = hover_wind_points(vehicle, s["v_wind_max_m_s"], s["dv_m_s"], s["altitude_m"])
+    m = len(hw["speed"])
+    Q, R = bryson(s["hover_weights"])
+    Kw = np.zeros((m, NU, NE))
+    poles_w = np.zeros((m, NE), dtype=complex)
+    for i in range(m):
+        A, B = error_model(vehicle, hw["speed"][i], hw["pitch"][i], hw["u"][i], s["altitude_m"])
+        Kw[i], _, poles_w[i] = lqr(A, B, Q, R)
+    return dict(cor, K=K, poles=poles, wind_speed=hw["speed"], wind_pitch=hw["pitch"], wind_u=hw["u"],
+                wind_residual=hw["residual"], wind_K=Kw, wind_poles=poles_w)
 
 
 def gain_tables(vehicle, settings: dict | None = None) -> tuple[dict[str, np.ndarray], bool]:
@@ -343,7 +383,8 @@ class TailsitterController:
                  accel_m_s2: float = 1.5, decel_m_s2: float = 1.0, climb_rate_m_s: float = 2.0,
                  heading_rate_deg_s: float = 15.0, leash_m: float = 6.0, switch_m_s: float | None = None,
                  back_lead_m_s: float = 1.5, bank_max_deg: float = 35.0, ki_z_per_s: float = 0.3,
-                 ki_xy_per_s: float = 0.15, i_max_m: float = 4.0, weathervane: bool = True):
+                 ki_xy_per_s: float = 0.15, i_max_m: float = 4.0, weathervane: bool = True,
+                 vw_rate_m_s2: float = 1.0):
         if physics_rate_hz % control_rate_hz:
             raise ValueError("physics_rate_hz must be a multiple of control_rate_hz")
         tables, self.cache_hit = gain_tables(vehicle, settings)
@@ -365,6 +406,7 @@ class TailsitterController:
         self.i_pos = [0.0, 0.0, 0.0]          # position error integrals (heading frame), m s x ki
         self.ki_z, self.ki_xy, self.i_max = ki_z_per_s, ki_xy_per_s, i_max_m
         self.weathervane = weathervane
+        self.weathervane_suspended = False      # a guidance's explicit heading (a turn before a transition)
         self.a_transit = (float(tables["accel"][0, int(tables["i_lo"]) + 1]),
                           float(tables["accel"][1, int(tables["i_lo"]) + 1]))
         # back-transit path acceleration per interval [V_i, V_i+1): that of the point above
@@ -372,6 +414,14 @@ class TailsitterController:
         self.a_back = [min(acc1[min(k + 1, self.n - 1)], -0.5) for k in range(self.n)]
         self.U = np.ascontiguousarray(tables["u"])            # 2 x n x 4
         self.K = np.ascontiguousarray(tables["K"])            # 2 x n x 4 x 16
+        # hover in a steady wind: the level equilibrium at the head wind's speed (hover_wind_points)
+        self.Uw = np.ascontiguousarray(tables["wind_u"])      # m x 4
+        self.Kw = np.ascontiguousarray(tables["wind_K"])      # m x 4 x 16
+        self.pitch_w = list(map(float, tables["wind_pitch"]))
+        self.vw_max = float(tables["wind_speed"][-1])     # the table runs from -vw_max to vw_max
+        self.vw = 0.0                   # the head wind the hover trim is scheduled on, m/s
+        self.th_ref = 0.5 * math.pi     # the reference pitch now (rad)
+        self.vw_rate = vw_rate_m_s2
         self.scale = [float(a.scale) for a in vehicle.actuators]
         self.u_lo = [float(a.cmd_min) for a in vehicle.actuators]
         self.u_hi = [float(a.cmd_max) for a in vehicle.actuators]
@@ -392,6 +442,7 @@ class TailsitterController:
         self.hover_target: tuple[float, float] | None = None
         self.hover_speed_m_s, self.hover_accel_m_s2 = 2.0, 1.0
         self._hv = [0.0, 0.0]
+        self._was_hover = False
         self.e = np.zeros(NE)
         self._Ki = np.zeros((NU, NE))
         self._ui = np.zeros(NU)
@@ -481,6 +532,10 @@ class TailsitterController:
             if v == self.v_back:
                 self.mode = 2
         elif vt > v:
+            if v == 0.0 and self.vw > 0.0 and vt > 0.0:
+                # leaving a hover in a head wind: the vehicle already flies through the air at vw,
+                # on the hover branch's trim for it (up to v_lo they are the same points)
+                v = min(self.vw, self.v_lo, vt)
             v = min(v + self.acc * dt, vt)
             if v >= self.v_lo and vt > self.v_lo and v < self.v_hi:
                 v = self.v_lo
@@ -521,6 +576,12 @@ class TailsitterController:
         c, s = math.cos(self.psi), math.sin(self.psi)
         v_along = c * x[3] + s * x[4]
         v = min(max(v_along, 0.0), self.v_max)
+        if v <= self.v_lo:
+            # slow: a hover (over this point; its trim takes the wind up). A tailsitter that a
+            # wind pushes over the ground before its take-off (8 m/s: 2.3 m/s of sliding) began
+            # on the hover branch at that ground speed, its reference moving with the air, and
+            # was tipped over as it lifted off
+            v = 0.0
         if self.v_lo < v < self.v_hi:
             v = self.v_hi if v > 0.5 * (self.v_lo + self.v_hi) else self.v_lo
         self.v_ref = v
@@ -528,6 +589,8 @@ class TailsitterController:
         self.mode = 0
         self.pn, self.pe, self.pd = float(x[0]), float(x[1]), float(x[2])
         self.hovering = self.v_ref == 0.0
+        self.vw = 0.0
+        self._was_hover = False
         self._first = True
         self._key = None
         self.psi_rate = 0.0
@@ -549,10 +612,12 @@ class TailsitterController:
             self._advance_speed(t, dt)
             psi_t = self.head_s.value(t)
             wn0, we0 = self.wind[0], self.wind[1]
-            if self.weathervane and self.mode == 0 and self.v_ref == 0.0 and wn0 * wn0 + we0 * we0 > 1.0:
+            if (self.weathervane and not self.weathervane_suspended and self.mode == 0 and self.v_ref == 0.0
+                    and wn0 * wn0 + we0 * we0 > 1.0):
                 # hovering in a wind: turn the wing's face to it (nose or tail heading along the
                 # wind, whichever is nearer), as PX4's weathervane does; in a quartering wind the
-                # hover otherwise rocks in pitch (+-3 m)
+                # hover otherwise rocks in pitch (+-3 m).  The hover is then the level equilibrium
+                # at the head (or tail) wind's airspeed (hover_wind_points), leaning into it
                 psi_w = math.atan2(we0, wn0)
                 a = (psi_w - self.psi + math.pi) % (2.0 * math.pi) - math.pi
                 psi_t = psi_w if abs(a) <= 0.5 * math.pi else psi_w + math.pi
@@ -576,10 +641,30 @@ class TailsitterController:
         f = sidx - i
         th = self.pitch[b][i] + f * (self.pitch[b][i + 1] - self.pitch[b][i])
         ga = self.gamma[b][i] + f * (self.gamma[b][i + 1] - self.gamma[b][i])
-        key = (b, i, f)
+        # hovering (V_ref = 0, no transit) in a steady wind: the trim and gains of the level
+        # equilibrium at the head wind's speed (the vehicle holds its place over the ground, so
+        # it flies through the air at that speed), scheduled on the mean wind along the heading,
+        # rate limited (vw_rate) so that the attitude reference leans into the wind smoothly
+        if V == 0.0 and self.mode == 0:
+            hw = -(self.wind[0] * math.cos(self.psi) + self.wind[1] * math.sin(self.psi))
+            hw = min(max(hw, -self.vw_max), self.vw_max)
+            lim = self.vw_rate * dt
+            self.vw += min(max(hw - self.vw, -lim), lim)
+        else:
+            self.vw = 0.0
+        if V == 0.0 and self.mode == 0:
+            sidx = (self.vw + self.vw_max) / self.dv
+            i = min(int(sidx), len(self.pitch_w) - 2)
+            f = sidx - i
+            th = self.pitch_w[i] + f * (self.pitch_w[i + 1] - self.pitch_w[i])
+            ga = 0.0
+            key = (2, i, f)
+            Kb, Ub = self.Kw, self.Uw
+        else:
+            key = (b, i, f)
+            Kb, Ub = self.K[b], self.U[b]
         if key != self._key:          # gains/trim change only while the reference speed moves
             self._key = key
-            Kb, Ub = self.K[b], self.U[b]
             np.subtract(Kb[i + 1], Kb[i], out=self._Ki)
             self._Ki *= f
             self._Ki += Kb[i]
@@ -587,6 +672,7 @@ class TailsitterController:
             self._ui *= f
             self._ui += Ub[i]
             self._uil = self._ui.tolist()
+        self.th_ref = th
         # reference velocity (heading frame) and position
         cps, sps = math.cos(self.psi), math.sin(self.psi)
         d_target = -self.alt_s.value(t)
@@ -602,10 +688,29 @@ class TailsitterController:
         moving = V > 0.0
         vref_n = cps * vh_ref + (wn if moving else 0.0)
         vref_e = sps * vh_ref + (we if moving else 0.0)
-        if self.hover_target is not None and not moving and not in_transit and dt > 0.0:
-            vref_n, vref_e = self._hover_velocity(dt)
+        hover = not moving and not in_transit
+        if hover and dt > 0.0:
+            if not self._was_hover:
+                # the hover begins (a back transition's end, a take-off): its reference starts at
+                # the vehicle's ground velocity and brakes at hover_accel_m_s2, as a multicopter's
+                # does; held over the ground at once, a tailsitter drifting with 8 m/s of cross
+                # wind at the end of its transit met an 8 m/s velocity error on the hover's gains
+                # and tumbled (94 deg of roll, 96 m lost)
+                self._hv[0], self._hv[1] = vn, ve
+            if self.hover_target is not None:
+                vref_n, vref_e = self._hover_velocity(dt)
+            else:
+                lim = self.hover_accel_m_s2 * dt
+                hv = self._hv
+                sp = math.hypot(hv[0], hv[1])
+                k = max(sp - lim, 0.0) / sp if sp > 0.0 else 0.0
+                hv[0] *= k
+                hv[1] *= k
+                vref_n, vref_e = hv[0], hv[1]
         else:
             self._hv[0] = self._hv[1] = 0.0
+        if dt > 0.0:
+            self._was_hover = hover
         self.pn += vref_n * dt
         self.pe += vref_e * dt
         self.pd += vd_ref * dt
