@@ -76,9 +76,10 @@ SETTINGS = {
     # keeps them attached past ~4.4 m/s, whatever theta and the canard): the plant's tangents change
     # sign within a gust's speed, so a point's gains must hold every model within robust_window_m_s
     # of its speed (region 1 only).  A point's own LQR is kept where the closed loop of every such
-    # model has its poles left of robust_abscissa_max (1/s); elsewhere the first LQR design, in the
-    # order of the weight scalings, the input sets and the models (nearest first), that does, or
-    # failing one the design with the least worst-case abscissa (docs/controller.md, cause 3)
+    # model has its poles left of robust_abscissa_max (1/s); elsewhere the LQR design (over the
+    # weight scalings, the input sets and the window's models) with the least worst-case abscissa
+    # (docs/controller.md, cause 3; the first one that only met the bound was too sluggish for the
+    # scheduler's settling gates in turbulence)
     "robust_window_m_s": 1.0,
     "robust_abscissa_max": -0.3,
     "robust_scales_qr": [[1.0, 1.0], [10.0, 1.0], [1.0, 0.1], [10.0, 0.1]],
@@ -503,8 +504,9 @@ def _worst_abscissa(models: list, nb: list[int], K: np.ndarray) -> float:
 
 
 def _robust_gains(models: list, i: int, nb: list[int], Q, st, sets: list[list[int]], v2: list[int]):
-    """``(K, worst)``: the first design (module SETTINGS' ``robust_*`` order) whose worst-case abscissa
-    over the models ``nb`` is at most ``robust_abscissa_max``, else the one with the least."""
+    """``(K, worst)``: of the LQR designs on the window's models (every ``robust_model_stride``-th,
+    nearest first) with each input set and weight scaling, the one with the least worst-case
+    abscissa over the models ``nb`` (the first of equals)."""
     best = (math.inf, None)
     k = st["robust_model_stride"]
     cands = sorted((j for j in nb if (j - i) % k == 0), key=lambda j: (abs(j - i), j))
@@ -516,8 +518,6 @@ def _robust_gains(models: list, i: int, nb: list[int], Q, st, sets: list[list[in
                 except (ValueError, np.linalg.LinAlgError):
                     continue
                 w = _worst_abscissa(models, nb, K)
-                if w <= st["robust_abscissa_max"]:
-                    return K, w
                 if w < best[0]:
                     best = (w, K)
     return best[1], best[0]
