@@ -88,6 +88,10 @@ SETTINGS = {
     "robust_inputs_lat": [["Ur", "Ua_d", "Uw_d", "Uf_d"], ["Ur", "Uw_d", "Uf_d"], ["Ur", "Ua_d", "Uf_d"],
                           ["Ur", "Uf_d"]],
     "robust_model_stride": 2,
+    # the channels so designed: the lateral one (the falls were yaw departures); the longitudinal
+    # robust designs (the least worst-case abscissa, -0.56/s at 3.9 m/s) pitched the vehicle +-40 deg
+    # at 3.9 m/s in light turbulence (a limit cycle with the rotors saturated) where its own LQR flew
+    "robust_channels": ["lat"],
 }
 
 KIND = "tiltwing_lqr"
@@ -459,7 +463,8 @@ def gain_tables(vehicle, corridor: dict, settings: dict = SETTINGS) -> dict[str,
             nb = robust_window(sp, i, st)
             worst[name][i] = _worst_abscissa(models[name], nb, K[i])
             stage1 = sp[i] < st["stage2_from_m_s"] - 1e-9
-            if len(nb) == 1 or stage1 or worst[name][i] <= st["robust_abscissa_max"]:
+            if name not in st["robust_channels"] or len(nb) == 1 or stage1 \
+                    or worst[name][i] <= st["robust_abscissa_max"]:
                 continue
             K[i], worst[name][i] = _robust_gains(models[name], i, nb, Q, st, sets, v2)
             robust[name][i] = True
