@@ -50,7 +50,7 @@ from .setpoints import Schedule
 # settings (all of them enter the cache key)
 
 SETTINGS = {
-    "version": 5,
+    "version": 4,
     "altitude_m": 100.0,
     "U_raise_m_s": 16.7,            # region 2 from here (paper: wing at max lift, canard raised)
     "canard_start_deg": 5.0,        # canard at the start of the transition (paper)
@@ -72,26 +72,6 @@ SETTINGS = {
     "max_lat": {"v": 0.5, "p": 0.2, "r": 0.2, "phi": 0.05, "psi": 0.1},
     "max_act_state": 1.0,           # actuator states (rad, or rad/s / 1000): nearly free
     "max_cmd": {"motor": 0.15, "surface": 0.5, "canard": 0.111},
-    # region 1 crosses the stall break of the wing's slipstream strips (4.4-6.6 m/s; no level trim
-    # keeps them attached past ~4.4 m/s, whatever theta and the canard): the plant's tangents change
-    # sign within a gust's speed, so a point's gains must hold every model within robust_window_m_s
-    # of its speed (region 1 only).  A point's own LQR is kept where the closed loop of every such
-    # model has its poles left of robust_abscissa_max (1/s); elsewhere the LQR design (over the
-    # weight scalings, the input sets and the window's models) with the least worst-case abscissa
-    # (docs/controller.md, cause 3; the first one that only met the bound was too sluggish for the
-    # scheduler's settling gates in turbulence)
-    "robust_window_m_s": 1.0,
-    "robust_abscissa_max": -0.3,
-    "robust_scales_qr": [[1.0, 1.0], [10.0, 1.0], [1.0, 0.1], [10.0, 0.1]],
-    "robust_inputs_long": [["Uc", "Uf", "Ue", "Uw_s", "Uf_s"], ["Uc", "Ue", "Uw_s", "Uf_s"],
-                           ["Uc", "Uw_s", "Uf_s"], ["Ue", "Uw_s", "Uf_s"]],
-    "robust_inputs_lat": [["Ur", "Ua_d", "Uw_d", "Uf_d"], ["Ur", "Uw_d", "Uf_d"], ["Ur", "Ua_d", "Uf_d"],
-                          ["Ur", "Uf_d"]],
-    "robust_model_stride": 2,
-    # the channels so designed: the lateral one (the falls were yaw departures); the longitudinal
-    # robust designs (the least worst-case abscissa, -0.56/s at 3.9 m/s) pitched the vehicle +-40 deg
-    # at 3.9 m/s in light turbulence (a limit cycle with the rotors saturated) where its own LQR flew
-    "robust_channels": ["lat"],
 }
 
 KIND = "tiltwing_lqr"
@@ -279,16 +259,6 @@ def trim_corridor(vehicle, settings: dict = SETTINGS) -> dict[str, np.ndarray]:
     return {"speed": speeds, "theta": out_th, "u": out_u, "x": out_x, "j": out_j, "power": out_p}
 
 
-def slipstream_stall_margin(vehicle, x: np.ndarray, u: np.ndarray) -> float:
-    """The least stall margin (rad) over the wing's strips in a rotor's slipstream at ``(x, u)``: the
-    vehicle's own ``OUT_STALL_MARGIN`` (wing) with the other panels' stall angles out of reach."""
-    from vehicle_models.tiltwing import C_ASTALL, C_GROUP, C_SLIP
-    pan = vehicle.params[1].copy()
-    pan[(pan[:, C_GROUP] != 1) | (pan[:, C_SLIP] < 0), C_ASTALL] = 10.0
-    params = (vehicle.params[0], pan) + tuple(vehicle.params[2:])
-    return float(type(vehicle).outputs_impl(0.0, x, u, params)[S.OUT_STALL_MARGIN])
-
-
 def _square_solve_hover(tm):
     from scipy.optimize import root
 
@@ -430,102 +400,36 @@ def gain_tables(vehicle, corridor: dict, settings: dict = SETTINGS) -> dict[str,
     """LQR at every trim point: K_long (n, 5, 11) and K_lat (n, 4, 9) on the transformed inputs.
 
     Stage 1 (U < 2.0 m/s, Table 3) uses only the rotor inputs: the surface rows of K are zero there.
-    In region 1 (stage 2) a point's gains are chosen to hold the models of its neighbours too
-    (:func:`_robust_gains`; ``robust_long``, ``robust_lat`` flag the points whose own LQR did not).  Also returns the
-    closed-loop poles of each point's own model (complex, padded with nan) and ``worst_long``,
-    ``worst_lat``: the largest real part of a closed-loop pole over the models within the window.
+    Also returns the closed-loop poles (complex, padded with nan) and the speeds.
     """
+    from .linear import jacobians
     st = settings
     n = len(corridor["speed"])
-    sp = corridor["speed"]
     Kl, Kt = np.zeros((n, 5, 11)), np.zeros((n, 4, 9))
     El = np.full((n, 11), np.nan + 0j)
     Et = np.full((n, 9), np.nan + 0j)
+    hz, hv = _steps()
     ln = [Z_NAMES[i] for i in LONG_Z]
     tn = [Z_NAMES[i] for i in LAT_Z]
     Ql = _weights(ln, st["max_long"], st)
     Qt = _weights(tn, st["max_lat"], st)
-    models = {"long": [], "lat": []}
     for i in range(n):
         status.progress("tilt-wing LQR gains", i + 1, n)
-        A, B = _design_model(vehicle, corridor, i)
-        models["long"].append((A[np.ix_(LONG_Z, LONG_Z)], B[np.ix_(LONG_Z, LONG_V2)]))
-        models["lat"].append((A[np.ix_(LAT_Z, LAT_Z)], B[np.ix_(LAT_Z, LAT_V2)]))
-        stage2 = sp[i] >= st["stage2_from_m_s"] - 1e-9
+        F, z0, v0 = reduced_model(vehicle, corridor["x"][i], corridor["u"][i], corridor["theta"][i])
+        A, B = jacobians(F, z0, v0, hz, hv)
+        stage2 = corridor["speed"][i] >= st["stage2_from_m_s"] - 1e-9
         vl, vt = (LONG_V2, LAT_V2) if stage2 else (LONG_V1, LAT_V1)
-        Kl[i] = _lqr_rows(*models["long"][i], Ql, st, [LONG_V2.index(j) for j in vl], LONG_V2)
-        Kt[i] = _lqr_rows(*models["lat"][i], Qt, st, [LAT_V2.index(j) for j in vt], LAT_V2)
-    worst = {"long": np.zeros(n), "lat": np.zeros(n)}
-    robust = {"long": np.zeros(n, dtype=bool), "lat": np.zeros(n, dtype=bool)}
-    for name, K, Q, v2 in (("long", Kl, Ql, LONG_V2), ("lat", Kt, Qt, LAT_V2)):
-        sets = [[v2.index(VI[nm]) for nm in s] for s in st["robust_inputs_" + name]]
-        for i in range(n):
-            nb = robust_window(sp, i, st)
-            worst[name][i] = _worst_abscissa(models[name], nb, K[i])
-            stage1 = sp[i] < st["stage2_from_m_s"] - 1e-9
-            if name not in st["robust_channels"] or len(nb) == 1 or stage1 \
-                    or worst[name][i] <= st["robust_abscissa_max"]:
-                continue
-            K[i], worst[name][i] = _robust_gains(models[name], i, nb, Q, st, sets, v2)
-            robust[name][i] = True
-    for i in range(n):
-        El[i] = np.linalg.eigvals(models["long"][i][0] - models["long"][i][1] @ Kl[i])
-        Et[i] = np.linalg.eigvals(models["lat"][i][0] - models["lat"][i][1] @ Kt[i])
-    return {"K_long": Kl, "K_lat": Kt, "poles_long": El, "poles_lat": Et,
-            "worst_long": worst["long"], "worst_lat": worst["lat"],
-            "robust_long": robust["long"], "robust_lat": robust["lat"]}
-
-
-def _design_model(vehicle, corridor: dict, i: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(A, B)`` of the reduced model (all 21 states, all 11 transformed inputs) at corridor point ``i``."""
-    from .linear import jacobians
-    hz, hv = _steps()
-    F, z0, v0 = reduced_model(vehicle, corridor["x"][i], corridor["u"][i], corridor["theta"][i])
-    return jacobians(F, z0, v0, hz, hv)
-
-
-def robust_window(speeds: np.ndarray, i: int, settings: dict = SETTINGS) -> list[int]:
-    """The corridor points whose models point ``i``'s gains must hold: region 1 (below ``U_raise``)
-    within ``robust_window_m_s`` of its speed; a region-2 point: itself."""
-    st = settings
-    u_r = st["U_raise_m_s"] - 1e-9
-    if speeds[i] >= u_r:
-        return [i]
-    w = st["robust_window_m_s"] + 1e-9
-    return [j for j in range(len(speeds)) if speeds[j] < u_r and abs(speeds[j] - speeds[i]) <= w]
-
-
-def _lqr_rows(A, B, Q, st, cols: list[int], v2: list[int], q_scale=1.0, r_scale=1.0) -> np.ndarray:
-    """LQR on the inputs ``cols`` (indices into ``v2``), as a full-width gain (other rows zero)."""
-    K = np.zeros((len(v2), A.shape[0]))
-    k, _, _ = lqr(A, B[:, cols], Q * q_scale, _rweights([V_NAMES[v2[j]] for j in cols], st) * r_scale)
-    K[cols] = k
-    return K
-
-
-def _worst_abscissa(models: list, nb: list[int], K: np.ndarray) -> float:
-    """The largest real part of a pole of ``A_j - B_j K`` over the models ``nb``."""
-    return max(float(np.max(np.linalg.eigvals(models[j][0] - models[j][1] @ K).real)) for j in nb)
-
-
-def _robust_gains(models: list, i: int, nb: list[int], Q, st, sets: list[list[int]], v2: list[int]):
-    """``(K, worst)``: of the LQR designs on the window's models (every ``robust_model_stride``-th,
-    nearest first) with each input set and weight scaling, the one with the least worst-case
-    abscissa over the models ``nb`` (the first of equals)."""
-    best = (math.inf, None)
-    k = st["robust_model_stride"]
-    cands = sorted((j for j in nb if (j - i) % k == 0), key=lambda j: (abs(j - i), j))
-    for qs, rs in st["robust_scales_qr"]:
-        for cols in sets:
-            for c in cands:
-                try:
-                    K = _lqr_rows(*models[c], Q, st, cols, v2, qs, rs)
-                except (ValueError, np.linalg.LinAlgError):
-                    continue
-                w = _worst_abscissa(models, nb, K)
-                if w < best[0]:
-                    best = (w, K)
-    return best[1], best[0]
+        Al, Bl = A[np.ix_(LONG_Z, LONG_Z)], B[np.ix_(LONG_Z, vl)]
+        At, Bt = A[np.ix_(LAT_Z, LAT_Z)], B[np.ix_(LAT_Z, vt)]
+        K, _, E = lqr(Al, Bl, Ql, _rweights([V_NAMES[j] for j in vl], st))
+        rows = [LONG_V2.index(j) for j in vl]
+        Kl[i, rows] = K
+        El[i] = E
+        K, _, E = lqr(At, Bt, Qt, _rweights([V_NAMES[j] for j in vt], st))
+        rows = [LAT_V2.index(j) for j in vt]
+        Kt[i, rows] = K
+        Et[i] = E
+    return {"K_long": Kl, "K_lat": Kt, "poles_long": El, "poles_lat": Et}
 
 
 def build_tables(vehicle, settings: dict = SETTINGS) -> tuple[dict, dict]:
