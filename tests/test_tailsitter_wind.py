@@ -113,7 +113,7 @@ def _take_off_hover_land(frm_deg: float, speed: float, turbulence: str | None, s
     g, n, t_us = ap.guidance, ap.period_steps, 0
     u = ap.reset(0, x)
     phase, rec = "wait", []
-    while t_us < (60.0 + hover_s) * 1e6 and g.armed or phase == "wait":
+    while t_us < (60.0 + hover_s) * 1e6 and (g.armed or phase == "wait"):
         t = t_us * 1e-6
         _step(v, wf, x, u, n, t)
         t_us += n * 1000
@@ -130,7 +130,7 @@ def _take_off_hover_land(frm_deg: float, speed: float, turbulence: str | None, s
     return np.array(rec), g, x, ne0
 
 
-def test_a_landing_in_wind_touches_down_at_its_trim_slowly_and_stops_its_motors():
+def test_a_landing_in_wind_touches_down_at_its_trim_slowly_and_stops_its_motors(tables):
     """5 m/s of wind from 127 deg, light turbulence (the mission's failing case): the landing
     crawls the last MPC_LAND_ALT3 m, meets the ground at < 0.8 m/s down and < 0.5 m/s across,
     leaning within 15 deg of its trim (31 deg into the wind), stops its motors within 1 s of
@@ -144,6 +144,6 @@ def test_a_landing_in_wind_touches_down_at_its_trim_slowly_and_stops_its_motors(
     assert c[6] < 0.8 and math.hypot(c[4], c[5]) < 0.5
     assert abs(math.degrees(c[7] - c[8])) < 15.0 and math.degrees(c[8]) > 20.0
     off = int(np.argmax(rec[:, 9] == 0.0))
-    assert rec[off, 0] - c[0] < 1.0
+    assert rec[off, 9] == 0.0 and off >= contact and rec[off, 0] - c[0] < 1.0
     assert not g.armed and any(e.text == "Landing detected" for e in g.events)
     assert math.hypot(x[0] - ne0[0], x[1] - ne0[1]) < 3.0

@@ -307,8 +307,15 @@ class Vehicle:
         return [f"foot{j}_stick_{axis}_m" for j in range(len(self.feet)) for axis in ("n", "e")]
 
     # --- physics ---------------------------------------------------------------------------
+    def _check_state(self, x: np.ndarray) -> None:
+        # the jitted functions index the foot states without bounds checks: a state of another
+        # layout (an older file's, another vehicle's) would be read and written past its end
+        if np.shape(x) != (self.n_states,):
+            raise ValueError(f"{self.name}: a state of {self.n_states} values, got shape {np.shape(x)}")
+
     def derivatives(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Pure ``dx/dt`` (a new array)."""
+        self._check_state(x)
         dx = np.empty(self.n_states)
         type(self).derivatives_into(t, np.ascontiguousarray(x, dtype=float),
                                     np.ascontiguousarray(u, dtype=float), self.params, dx)
@@ -316,9 +323,11 @@ class Vehicle:
 
     def step(self, x: np.ndarray, u: np.ndarray, dt: float, n: int = 1, t0: float = 0.0) -> None:
         """Advance ``x`` in place by ``n`` RK4 steps of ``dt`` seconds with commands held."""
+        self._check_state(x)
         type(self).step_n_impl(x, u, self.params, dt, n, t0)
 
     def outputs(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        self._check_state(x)
         return type(self).outputs_impl(t, x, u, self.params)
 
     # --- initial states --------------------------------------------------------------------

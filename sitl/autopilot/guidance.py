@@ -344,14 +344,15 @@ class Land(Task):
     leaning into it and over its point by the controller, tipped onto its back and was dragged
     over the ground by its motors for the second the detector waited), disarmed
     ``COM_DISARM_LAND`` later.  Low in the landing (below ``MPC_LAND_ALT3``), a tilt of the
-    thrust axis beyond ``LNDMC_TIP_DEG`` from the hover trim's (tipping over on the ground) stops the
-    motors as well."""
+    thrust axis from upright beyond ``LNDMC_TIP_DEG``, and ``TIP_PAST_TRIM_DEG`` beyond the wind
+    trim's lean (tipping over on the ground), stops the motors as well."""
     n: float | None = None
     e: float | None = None
     name: str = "land"
     t_still: float | None = None
     h_sp: float | None = None
     T_CONTACT_S = 0.3
+    TIP_PAST_TRIM_DEG = 15.0
 
     def start(self, g, st):
         if self.n is None:
@@ -374,7 +375,10 @@ class Land(Task):
         self.h_sp = max(self.h_sp - rate * g.period_s, g.h_rest - 1.0)
         g.hover_to(st, self.n, self.e, self.h_sp, ramp=False)
         low = st.h < g.h_rest + p["MPC_LAND_ALT3"]
-        if low and abs(st.tilt - g.air.trim_tilt()) > math.radians(p["LNDMC_TIP_DEG"]):
+        # the tilts are unsigned (from the vertical): a fall onto its back, away from a 31 deg lean,
+        # reads |90 - 31|, no more than a fall forward; so the bound is from upright, and clear of the lean
+        tip_rad = max(math.radians(p["LNDMC_TIP_DEG"]), g.air.trim_tilt() + math.radians(self.TIP_PAST_TRIM_DEG))
+        if low and st.tilt > tip_rad:
             g.event(st.t, "Tip-over detected: motors off", 4)
             return self._landed(g, st)
         still = st.h < g.h_rest + 0.25 and abs(st.vd) < 0.3

@@ -45,7 +45,7 @@ PARAMS: tuple[ParamDef, ...] = (
     P("MPC_LAND_ALT2", 5.0, REAL32, "m", 0.0, 122.0, "height from which the landing is at MPC_LAND_SPEED"),
     P("MPC_LAND_ALT3", 1.0, REAL32, "m", 0.0, 122.0, "height from which the landing is at MPC_LAND_CRWL"),
     P("MPC_LAND_CRWL", 0.3, REAL32, "m/s", 0.1, 10.0, "landing descent rate, the last MPC_LAND_ALT3 m"),
-    P("LNDMC_TIP_DEG", 60.0, REAL32, "deg", 10.0, 180.0, "tilt from upright that, low in a landing, stops the motors (tip-over)"),
+    P("LNDMC_TIP_DEG", 60.0, REAL32, "deg", 10.0, 180.0, "tilt from upright (and 15 deg past the wind trim's lean) that, low in a landing, stops the motors (tip-over)"),
     P("FW_AIRSPD_MIN", 10.0, REAL32, "m/s", 0.5, 40.0, "lowest airspeed in fixed-wing flight"),
     P("FW_AIRSPD_TRIM", 15.0, REAL32, "m/s", 0.5, 40.0, "cruise airspeed"),
     P("FW_AIRSPD_MAX", 20.0, REAL32, "m/s", 0.5, 40.0, "highest airspeed"),
