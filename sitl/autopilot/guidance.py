@@ -116,6 +116,12 @@ class Airframe:
         """The hover thrust axis's tilt from the vertical in the controller's trim now (rad)."""
         return 0.0
 
+    def thrust_tilt(self, q) -> float:
+        """The hover thrust axis's angle from the vertical (rad) at attitude ``q`` (body FRD -> NED):
+        body -z, a tilt-wing's (``R[2, 2]`` is body z's down component)."""
+        w, qx, qy, qz = (float(c) for c in q)
+        return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
+
     def suspend_weathervane(self, on: bool) -> None:
         """An explicit heading in hover (``on``): the controller's weathervane, if it has one, yields."""
         if hasattr(self.ctrl, "weathervane_suspended"):
@@ -158,6 +164,11 @@ class TailsitterAirframe(Airframe):
         """Leaning into a steady wind in hover: the trim's pitch from 90 deg (forwards into a head
         wind, backwards into a tail wind)."""
         return abs(0.5 * math.pi - self.ctrl.th_ref)
+
+    def thrust_tilt(self, q) -> float:
+        """Body x, the tailsitter's nose (up in hover): ``-R[2, 0]`` is its up component."""
+        w, qx, qy, qz = (float(c) for c in q)
+        return math.acos(max(-1.0, min(1.0, -2.0 * (qx * qz - w * qy))))
 
 
 class TiltwingAirframe(Airframe):

@@ -87,17 +87,8 @@ class BuiltinAutopilot:
         an, ae, ad = x[3] - wn, x[4] - we, x[5] - wd
         return NavState(t_s, float(x[0]), float(x[1]), float(-x[2]), float(x[3]), float(x[4]), float(x[5]),
                         heading_of(x[S.QUAT]), math.sqrt(an * an + ae * ae + ad * ad), wn, we,
-                        self.tilt_of(x[S.QUAT]))
+                        self.air.thrust_tilt(x[S.QUAT]))
 
-    def tilt_of(self, q) -> float:
-        """The hover thrust axis's angle from the vertical (rad): a tailsitter's body x (its nose,
-        up in hover), a tilt-wing's -z."""
-        w, qx, qy, qz = (float(c) for c in q)
-        if self.kind == "tailsitter":
-            up = -2.0 * (qx * qz - w * qy)                       # -R[2, 0]: body x's up component
-        else:
-            up = 1.0 - 2.0 * (qx * qx + qy * qy)                 # R[2, 2]: body z's down component
-        return math.acos(max(-1.0, min(1.0, up)))
 
     # --- ActuatorSource ------------------------------------------------------------------------------
     def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
