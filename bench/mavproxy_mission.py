@@ -6,8 +6,11 @@ a pause (Hold) and a resume, to the landing.
 MAVProxy (``pip install MAVProxy``; not a dependency of vtol-sitl) listens on 14550 as a ground
 station does; the built-in endpoint's GCS link sends there (docs/autopilot.md).  MAVProxy reads its
 commands from a terminal, so it runs on a pseudo-terminal, given them at fixed wall times (the
-flight runs at real time).  PX4's modes are set with ``long DO_SET_MODE 1 4 <sub>`` (base mode
-CUSTOM, main mode AUTO, sub mode 4 Mission / 3 Loiter: PX4's ``px4_custom_mode.h``): MAVProxy's
+flight runs at real time).  Modes are changed as QGroundControl changes them, by SET_MODE (#11),
+sent with MAVProxy's ``message`` module (not among its default modules: ``module load message``):
+``message SET_MODE 1 1 <custom_mode>``, base mode 1 (CUSTOM_MODE_ENABLED) and PX4's custom mode
+``main << 16 | sub << 24`` (``px4_custom_mode.h``: main 4 AUTO, sub 4 Mission / 3 Loiter).
+``--by command`` sends PX4's DO_SET_MODE instead (``long DO_SET_MODE 1 4 <sub>``).  MAVProxy's
 ``mode NAME`` has no PX4 table for VTOL types and ``mode N`` sends N as the base mode, which the
 endpoint denies with the reason, as PX4 does.  It prints MAVProxy's lines of interest and the
 landing point's distance from the landing item (home) from the flight's log.
@@ -37,16 +40,34 @@ MISSION = """QGC WPL 110
 3\t0\t3\t16\t0\t0\t0\t0\t{lat2:.6f}\t{lon2:.6f}\t20\t1
 4\t0\t3\t85\t0\t0\t0\t0\t{lat:.6f}\t{lon:.6f}\t0\t1
 """
-# (wall seconds after MAVProxy starts, command)
-SCRIPT = [(10, "wp load {mission}"), (16, "arm throttle"), (17, "long DO_SET_MODE 1 4 4"),
-          (57, "long DO_SET_MODE 1 4 3"), (72, "long DO_SET_MODE 1 4 4")]
-KEEP = ("MISSION_ACK", "COMMAND_ACK", "AP:", "ARMED", "waypoint", "Mode ")
+PX4_MAIN_AUTO, PX4_SUB_LOITER, PX4_SUB_MISSION = 4, 3, 4      # px4_custom_mode.h
+
+
+def px4_custom_mode(main: int, sub: int) -> int:
+    """SET_MODE's custom_mode for PX4: main mode in byte 2, sub mode in byte 3."""
+    return main << 16 | sub << 24
+
+
+def script(by: str) -> list[tuple[float, str]]:
+    """(wall seconds after MAVProxy starts, command): upload, arm, Mission, a pause (Loiter), the
+    resume; the mode changes by SET_MODE (``by="message"``) or by DO_SET_MODE (``by="command"``)."""
+    def mode(sub: int) -> str:
+        if by == "message":
+            return f"message SET_MODE 1 1 {px4_custom_mode(PX4_MAIN_AUTO, sub)}"
+        return f"long DO_SET_MODE 1 {PX4_MAIN_AUTO} {sub}"
+    return [(8, "module load message"), (10, "wp load {mission}"), (16, "arm throttle"),
+            (17, mode(PX4_SUB_MISSION)), (57, mode(PX4_SUB_LOITER)), (72, mode(PX4_SUB_MISSION))]
+
+
+KEEP = ("MISSION_ACK", "COMMAND_ACK", "AP:", "ARMED", "waypoint", "Mode ", "Unknown command", "Loaded module")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", default="tailsitter", choices=("tailsitter", "tiltwing"))
     ap.add_argument("--mavproxy", default=shutil.which("mavproxy.py"), help="mavproxy.py (default: on PATH)")
+    ap.add_argument("--by", default="message", choices=("message", "command"),
+                    help="mode changes by SET_MODE (as QGroundControl) or by PX4's DO_SET_MODE")
     ap.add_argument("--duration", type=float, default=230.0, help="simulated (= wall) seconds to fly")
     args = ap.parse_args(argv)
     if not args.mavproxy:
@@ -67,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(5.0)
         mp = subprocess.Popen([args.mavproxy, "--master=udpin:127.0.0.1:14550", "--nowait"], stdin=slave,
                               stdout=slave, stderr=slave, cwd=work, start_new_session=True)
-        t0, todo, buf = time.monotonic(), list(SCRIPT), b""
+        t0, todo, buf = time.monotonic(), script(args.by), b""
         while fly.poll() is None and time.monotonic() - t0 < args.duration + 60.0:
             if todo and time.monotonic() - t0 >= todo[0][0]:
                 os.write(master, (todo.pop(0)[1].format(mission=mission) + "\n").encode())
