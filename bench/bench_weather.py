@@ -3,6 +3,7 @@ a steady wind from several directions and seeds, judged by the weather's criteri
 
     python bench/bench_weather.py [--cases NAME ...] [--weather light moderate severe] [--wind 8]
                                   [--dirs 8] [--seeds 1] [--workers 1] [--md FILE] [--keep DIR]
+                                  [--tiltwing-set KEY=JSON ...]
 
 A sample *passes* when the run completes (no fall: the state stays finite and the vehicle above
 the ground), the transition completes where the scenario requires one, and the largest altitude
@@ -13,6 +14,9 @@ over the wing-borne part of the flight of the wing's and the fore surface's
 stalled by design (the tilted wing's strips outside the slipstream, the tailsitter's wing in
 hover), a margin the flight does not depend on.
 
+``--tiltwing-set KEY=JSON`` changes a setting of the built-in tilt-wing's tables
+(``sitl.control.tiltwing_ctrl.SETTINGS``; a new cache key), e.g. ``robust_abscissa_max=1e9`` keeps
+every point's own LQR (the gains before issue 22's robust region 1).
 ``--md FILE`` writes the table (docs/controller.md quotes it through ``bench/docs_figures.py
 --weather FILE``).
 """
@@ -35,6 +39,9 @@ CASES = {
     "tailsitter_hfh": "missions/tailsitter_hover_forward_hover.toml",
     "tiltwing_8_0": ("missions/tiltwing_transition_30_0.toml",       # the back transition's slow end
                      {"controller.speed_m_s": [[0.0, 8.0], [5.0, 0.0]], "duration_s": 70.0}),
+    "tiltwing_3_8": ("missions/tiltwing_transition_0_30.toml",    # across the slipstream stall break
+                     {"controller.speed_m_s": [[0.0, 3.0], [2.0, 8.0]], "duration_s": 45.0,
+                      "criteria.paper_tolerance": None}),
     "tiltwing_hover": ("missions/tiltwing_transition_0_30.toml",
                        {"controller.speed_m_s": 0.0, "duration_s": 60.0, "criteria.paper_tolerance": None,
                         "criteria.require_transition": False}),
@@ -108,6 +115,17 @@ def run_one(job: tuple) -> dict:
             "criteria_failed": "; ".join(s.get("criteria_failed", [])) or s.get("message", "")}
 
 
+def _tiltwing_settings(sets: list[str]) -> None:
+    """Apply ``KEY=JSON`` items to the tilt-wing controller's SETTINGS (in each worker)."""
+    import json
+    from sitl.control import tiltwing_ctrl
+    for item in sets:
+        k, _, v = item.partition("=")
+        if k not in tiltwing_ctrl.SETTINGS:
+            raise SystemExit(f"--tiltwing-set: no setting {k!r}")
+        tiltwing_ctrl.SETTINGS[k] = json.loads(v)
+
+
 def table(results: list[dict]) -> str:
     groups: dict[tuple, list[dict]] = {}
     for r in results:
@@ -139,10 +157,13 @@ def main() -> int:
     ap.add_argument("--md", type=Path, help="write the table to this file")
     ap.add_argument("--keep", help="keep each run's log under this directory")
     ap.add_argument("--verbose", action="store_true", help="a line per sample")
+    ap.add_argument("--tiltwing-set", action="append", default=[], metavar="KEY=JSON",
+                    help="a tilt-wing controller setting for these runs (e.g. robust_abscissa_max=1e9)")
     a = ap.parse_args()
+    _tiltwing_settings(a.tiltwing_set)
     jobs = [(c, w, v, 360.0 * k / a.dirs, s, a.keep) for c in a.cases for w in a.weather for v in a.wind
             for k in range(a.dirs if v > 0 else 1) for s in range(a.seeds)]
-    with ProcessPoolExecutor(a.workers) as ex:
+    with ProcessPoolExecutor(a.workers, initializer=_tiltwing_settings, initargs=(a.tiltwing_set,)) as ex:
         results = list(ex.map(run_one, jobs))
     if a.verbose:
         for r in results:

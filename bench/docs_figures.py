@@ -18,7 +18,8 @@ script replaces what is between with what it measures here, and leaves everythin
 * ``px4_trims`` (docs/px4.md): the PX4 airframes' level trims and stall margins (``sitl.px4.derive``),
   run now; ``px4_weather`` (there): ``bench/missions_campaign.py --wind/--turbulence --md FILE``
   (``--px4-weather FILE``); ``ardupilot_weather`` (docs/ardupilot.md): the same with ArduPilot
-  (``--ardupilot-weather FILE``);
+  (``--ardupilot-weather FILE``); ``builtin_weather`` (docs/controller.md): the same with the
+  built-in autopilot (``--builtin-weather FILE``);
 * ``sweep`` (docs/ci.md): ``bench/bench_sweep.py``'s output and a sweep's ``summary.md`` (``--sweep FILE``);
 * ``ardupilot_results``, ``ardupilot_lockstep`` (docs/ardupilot.md): ``bench/missions_campaign.py
   --autopilot ardupilot --md FILE`` (``--ardupilot FILE``) and ``bench/bench_ardupilot_lockstep.py``'s
@@ -189,6 +190,9 @@ def main() -> int:
                     help="a table from bench/missions_campaign.py --wind/--turbulence --md (docs/px4.md)")
     ap.add_argument("--builtin", type=Path, action="append", default=[],
                     help="a table from bench/missions_campaign.py --autopilot builtin --md")
+    ap.add_argument("--builtin-weather", type=Path, action="append", default=[],
+                    help="a table from bench/missions_campaign.py --autopilot builtin --wind/--turbulence --md "
+                         "(docs/controller.md)")
     ap.add_argument("--ardupilot", type=Path, action="append", default=[],
                     help="a table from bench/missions_campaign.py --autopilot ardupilot --md (docs/ardupilot.md)")
     ap.add_argument("--ardupilot-weather", type=Path, action="append", default=[],
@@ -219,6 +223,8 @@ def main() -> int:
     if args.builtin:
         blocks["README.md"]["builtin_summary"] = px4_summary(args.builtin)
         blocks["docs/autopilot.md"]["builtin_results"] = px4_results(args.builtin)
+    if args.builtin_weather:
+        blocks["docs/controller.md"]["builtin_weather"] = px4_results(args.builtin_weather)
     blocks["docs/ardupilot.md"]["ardupilot_derive"] = ardupilot_derive()
     if args.ardupilot:
         blocks["docs/ardupilot.md"]["ardupilot_results"] = px4_results(args.ardupilot)

@@ -152,3 +152,106 @@ def test_the_corridor_does_not_hinge_on_round_off(tables, rel):
     assert wing.max() < 1.5 and power.max() < 0.06, (cor["speed"][wing.argmax()], wing.max(), power.max())
     i22 = int(np.flatnonzero(cor["speed"] == 22.0)[0])
     assert math.degrees(c["x"][i22, S.I_ACT0]) < 20.0          # wing-borne from 22 m/s in both
+
+
+# --- region 1 across the slipstream strips' stall break (issue 22, step 2; docs/controller.md, cause 3)
+
+def _jacobians(v, x, u, theta):
+    """The design model's (A, B) at a trim, by central differences of the vehicle's derivatives."""
+    from sitl.control.linear import jacobians
+    F, z0, v0 = tc.reduced_model(v, x, u, theta)
+    return jacobians(F, z0, v0, *tc._steps())
+
+
+def _region1_models(v, cor, lo, hi):
+    """Design models (A_long, B_long, A_lat, B_lat) of the corridor points in [lo, hi] m/s, by index."""
+    out = {}
+    for i in np.flatnonzero((cor["speed"] >= lo - 1e-9) & (cor["speed"] <= hi + 1e-9)):
+        A, B = _jacobians(v, cor["x"][i], cor["u"][i], cor["theta"][i])
+        out[int(i)] = (A[np.ix_(tc.LONG_Z, tc.LONG_Z)], B[np.ix_(tc.LONG_Z, tc.LONG_V2)],
+                       A[np.ix_(tc.LAT_Z, tc.LAT_Z)], B[np.ix_(tc.LAT_Z, tc.LAT_V2)])
+    return out
+
+
+def _abscissa(A, B, K):
+    return float(np.max(np.linalg.eigvals(A - B @ K).real))
+
+
+def test_region1_crosses_the_slipstream_stall_break_whatever_theta(tables):
+    """The physics the gains are designed for: along region 1 the wing's slipstream strips lose their
+    stall margin with speed and cross the break once, at 4.4-4.6 m/s; a level trim at 5 m/s has them
+    stalled whatever its pitch (-6..+10 deg: theta turns thrust and freestream together), so no
+    corridor keeps them attached there and the gains must hold across the break."""
+    v, cor, _ = tables
+    sp = cor["speed"]
+    r1 = np.flatnonzero((sp > 0) & (sp < tc.SETTINGS["U_raise_m_s"]))
+    m = np.array([tc.slipstream_stall_margin(v, cor["x"][i], cor["u"][i]) for i in r1])
+    sign_changes = np.flatnonzero(np.diff(np.sign(m)) != 0)
+    assert len(sign_changes) == 1
+    assert 4.3 <= sp[r1][sign_changes[0]] <= 4.7
+    assert math.degrees(m[sp[r1] <= 3.0].min()) > 4.0
+    assert math.degrees(m[(sp[r1] >= 6.0) & (sp[r1] <= 12.0)].max()) < -4.0
+    tm = tc._TrimModel(v, 100.0)
+    i5 = int(np.flatnonzero(sp == 5.0)[0])
+    a0 = S.I_ACT0
+    y = [cor["x"][i5, a0], cor["x"][i5, a0 + 7], cor["x"][i5, a0 + 9]]
+    dc = math.radians(tc.SETTINGS["canard_start_deg"])
+    for th in (-6.0, -3.0, 3.0, 6.0, 10.0):
+        y = tc._square_solve(tm, 5.0, math.radians(th), dc, y)
+        assert tm.cost(5.0, math.radians(th), y[0], dc, y[1], y[2]) < 1e-10
+        x, u = tm.set(5.0, math.radians(th), y[0], dc, y[1], y[2])
+        assert math.degrees(tc.slipstream_stall_margin(v, x, u)) < -0.5, th
+
+
+def test_region1_gains_hold_every_model_within_a_gust_of_their_speed(tables):
+    """Each region-1 point's lateral gains put every closed-loop pole of each design model within the
+    robust window (1 m/s) in the left half plane: a gust that moves the airspeed by 1 m/s moves the
+    plant to a neighbour's, across the stall break.  The points' own LQR did not (e.g. the 4.1 m/s
+    gains on the 5.1 m/s model: +14/s), which is what the flights in turbulence showed (the yaw ran
+    away at 4.6-5.9 m/s).  The longitudinal channel keeps its own LQR (``robust_channels``)."""
+    v, cor, g = tables
+    sp = cor["speed"]
+    assert tc.SETTINGS["robust_channels"] == ["lat"]
+    mods = _region1_models(v, cor, 2.5, 8.0)
+    Qt = tc._weights([tc.Z_NAMES[i] for i in tc.LAT_Z], tc.SETTINGS["max_lat"], tc.SETTINGS)
+    Ql = tc._weights([tc.Z_NAMES[i] for i in tc.LONG_Z], tc.SETTINGS["max_long"], tc.SETTINGS)
+    own_worst = -math.inf
+    for i in mods:
+        if not 3.5 <= sp[i] <= 7.0:
+            continue
+        nb = [j for j in mods if abs(sp[j] - sp[i]) <= tc.SETTINGS["robust_window_m_s"] + 1e-9]
+        for j in nb:
+            assert _abscissa(mods[j][2], mods[j][3], g["K_lat"][i]) < -0.1, (sp[i], sp[j])
+        Ko = tc._lqr_rows(mods[i][2], mods[i][3], Qt, tc.SETTINGS, [0, 1, 2, 3], tc.LAT_V2)
+        own_worst = max(own_worst, max(_abscissa(mods[j][2], mods[j][3], Ko) for j in nb))
+        Ko = tc._lqr_rows(mods[i][0], mods[i][1], Ql, tc.SETTINGS, [0, 1, 2, 3, 4], tc.LONG_V2)
+        np.testing.assert_allclose(g["K_long"][i], Ko, rtol=1e-9, atol=1e-12)
+    assert own_worst > 0.5            # the plain per-point LQR: some neighbour's model unstable
+    band = (sp >= 3.6) & (sp <= 6.6)
+    assert np.all(g["robust_lat"][band]) and not np.any(g["robust_long"])
+    assert np.max(g["worst_lat"][sp < tc.SETTINGS["U_raise_m_s"]]) < -0.1
+
+
+@pytest.mark.xfail(strict=True, reason="issue 22 step 2, left: at 5.65 m/s (the wing tilt's turn-round, "
+                   "81 deg) the trim between the 5.6 and 5.7 m/s points has a lateral plant none of the "
+                   "window's models is like: +5/s with either neighbour's gains")
+def test_region1_gains_hold_the_trims_between_corridor_points(tables):
+    """At the mid-points between corridor points across the break (trimmed anew, not interpolated),
+    the lateral closed loop with either neighbour's gains or their mean has every pole in the left
+    half plane.  It does at every mid-point from 3.55 to 6.95 m/s but 5.65 (+4.96, +5.04, +5.00/s):
+    the 0.1 m/s grid does not resolve the plant there.  (The longitudinal channel, on its own LQR,
+    does not either: +0.28/s at 4.45 and 4.85 m/s, +0.85/s at 5.65; docs/controller.md.)"""
+    v, cor, g = tables
+    sp = cor["speed"]
+    tm = tc._TrimModel(v, 100.0)
+    dc = math.radians(tc.SETTINGS["canard_start_deg"])
+    a0 = S.I_ACT0
+    for i in np.flatnonzero((sp >= 3.5) & (sp <= 6.9)):
+        U = 0.5 * (sp[i] + sp[i + 1])
+        y = tc._square_solve(tm, U, 0.0, dc, [cor["x"][i, a0], cor["x"][i, a0 + 7], cor["x"][i, a0 + 9]])
+        assert tm.cost(U, 0.0, y[0], dc, y[1], y[2]) < 1e-10
+        x, u = tm.set(U, 0.0, y[0], dc, y[1], y[2])
+        A, B = _jacobians(v, x.copy(), u.copy(), 0.0)
+        At, Bt = A[np.ix_(tc.LAT_Z, tc.LAT_Z)], B[np.ix_(tc.LAT_Z, tc.LAT_V2)]
+        for Kt in (g["K_lat"][i], g["K_lat"][i + 1], 0.5 * (g["K_lat"][i] + g["K_lat"][i + 1])):
+            assert _abscissa(At, Bt, Kt) < -0.1, U

@@ -377,3 +377,27 @@ def test_the_physics_gets_p_q_r_with_q_from_the_vertical_and_r_from_the_lateral_
             assert std[axis] < 1e-12, axis
         else:
             assert std[axis] > 1e-3, axis
+
+
+def test_tiltwing_across_the_slipstream_stall_break_in_light_turbulence_and_a_cross_wind(tmp_path):
+    """Issue 22, step 2 (docs/controller.md, cause 3): the built-in tilt-wing from its 3 m/s trim
+    towards 8 m/s, across the stall break of the wing's slipstream strips (4.4-6.6 m/s), in light
+    turbulence with 8 m/s of wind from the west.  With each point's own LQR (the gains before the
+    robust lateral region 1: ``bench_weather.py --tiltwing-set robust_abscissa_max=1e9``) it fell
+    from 100 m; now it reaches the 8 m/s trim within the light-turbulence bound.  (The scheduler's
+    final settling gate, eps1 < 1 m/s with rates and attitude settled, is not met within the 45 s:
+    the transition does not count as completed; what is left.)"""
+    from sitl.scenario import load_scenario
+    root = Path(__file__).resolve().parents[1]
+    sc = load_scenario(root / "missions" / "tiltwing_transition_0_30.toml",
+                       {"controller.speed_m_s": [[0.0, 3.0], [2.0, 8.0]], "duration_s": 45.0, "seed": 0,
+                        "environment.wind_ned_m_s": [0.0, 8.0, 0.0],
+                        "environment.turbulence": {"intensity": "light"}})
+    res = run_scenario(sc, tmp_path)
+    s = res.summary
+    assert s["simulated_s"] >= 45.0 - 1e-6, res.message
+    assert s["source"]["max_altitude_error_m"] <= 5.0
+    with open(tmp_path / "log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert min(-float(r["down_m"]) for r in rows) > 95.0
+    assert max(float(r["U_ref_m_s"]) for r in rows) == 8.0          # through the break to the 8 m/s trim

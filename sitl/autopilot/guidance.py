@@ -122,6 +122,13 @@ class Airframe:
         w, qx, qy, qz = (float(c) for c in q)
         return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
 
+    def hover_heading(self, st: NavState) -> float | None:
+        """The heading a hover holds whatever its target (rad; a weathervane), None: the guidance's."""
+        return None
+
+    def travel_by_heading(self) -> bool:
+        return self.TRAVEL_BY_HEADING
+
     def suspend_weathervane(self, on: bool) -> None:
         """An explicit heading in hover (``on``): the controller's weathervane, if it has one, yields."""
         if hasattr(self.ctrl, "weathervane_suspended"):
@@ -173,14 +180,19 @@ class TailsitterAirframe(Airframe):
 
 class TiltwingAirframe(Airframe):
     kind = "tiltwing"
-    TRAVEL_BY_HEADING = True    # its hover trim holds the forward speed weakly (0.75 of 3 m/s)
+    TRAVEL_BY_HEADING = True    # in still air: its hover trim holds the forward speed weakly (0.75 of 3 m/s)
     BACK_DECEL_M_S2 = 2.8       # measured: 120 m from 26 m/s
     RAMP_UP_M_S2 = 6.0          # the index's speed ramp (sitl.control.tiltwing_ctrl, ramp_m_s2)
+    # hover heading rate: in a wind 30 deg/s, so that the weathervane's turn into it at take-off is
+    # over before the climb is (at 10 deg/s, 18 s with a tail wind on its quarter: 60 deg of
+    # sideslip at 8-9 m/s of airspeed, a yaw departure, r 2-3.5 rad/s, 5-9 m lost)
+    HOVER_HEADING_RATE_DEG_S, HOVER_HEADING_RATE_WIND_DEG_S = 10.0, 30.0
 
     def _bind(self) -> None:
         c = self.ctrl
         c._sched = [self.speed, self.alt, self.heading]     # what its update reads
         c.ramp = self.RAMP_UP_M_S2
+        c.hold_ground = True
 
     def mc_speed_max(self) -> float:
         return max(0.5, min(self.params["MPC_XY_CRUISE"], 5.0))
@@ -192,7 +204,18 @@ class TiltwingAirframe(Airframe):
         return self.ctrl.u_ref >= self.params["VT_ARSP_TRANS"] and st.airspeed >= self.params["VT_ARSP_TRANS"]
 
     def hovering(self, st: NavState) -> bool:
-        return self.ctrl.u_ref == 0.0 and st.airspeed < 2.0
+        """At its hover trim (in a wind the head wind's, ``hover_floor_m_s``) and slow through the
+        air: within 2 m/s of the wind's speed (in still air, 2 m/s)."""
+        c = self.ctrl
+        return c.u_ref <= c.hover_floor_m_s() and st.airspeed < math.hypot(st.wind_n, st.wind_e) + 2.0
+
+    def hover_heading(self, st: NavState) -> float | None:
+        """In a wind (the controller's ``windy``) nose into it, as PX4's weathervane: its hover
+        holds the ground only facing the wind (the corridor has no sideslip or backward trims)."""
+        return math.atan2(-st.wind_e, -st.wind_n) if self.ctrl.windy else None
+
+    def travel_by_heading(self) -> bool:
+        return not self.ctrl.windy
 
     # the LQR turns flat (no bank reference): a heading ramp faster than 8 deg/s at 26 m/s leaves
     # 15 deg of sideslip (measured); paths are planned at 60 % of it, which leaves the lag of the
@@ -201,7 +224,8 @@ class TiltwingAirframe(Airframe):
 
     def heading_rate_max(self, fw: bool, v: float) -> float | None:
         if not fw:
-            return math.radians(10.0)
+            rate = self.HOVER_HEADING_RATE_WIND_DEG_S if self.ctrl.windy else self.HOVER_HEADING_RATE_DEG_S
+            return math.radians(rate)
         return min(G * math.tan(math.radians(self.params["FW_R_LIM"])) / max(v, 1.0), self.FW_HEADING_RATE)
 
     HEADING_LAG_S = 2.5         # measured: the yaw behind an 8 deg/s heading ramp at 26 m/s
@@ -484,15 +508,19 @@ class Guidance:
     def hover_to(self, st: NavState, n: float, e: float, alt: float, speed: float | None = None,
                  ramp: bool = True) -> None:
         """Hover flight to ``(n, e)`` at ``alt``: the controller's hover target; a vehicle whose
-        hover trim cannot fly forwards (``TRAVEL_BY_HEADING``: the tilt-wing, which flies forwards
-        on its corridor) turns to the point and flies there at a corridor speed that stops it,
-        ``sqrt(2 a (d - 1))``, the hover target doing the last metres."""
+        hover trim cannot fly forwards (``travel_by_heading``: the tilt-wing in still air, which flies
+        forwards on its corridor) turns to the point and flies there at a corridor speed that stops
+        it, ``sqrt(2 a (d - 1))``, the hover target doing the last metres; one with a
+        ``hover_heading`` (a weathervane) holds that heading and the hover target moves it."""
         v = min(speed or self.mc_speed or self.air.mc_speed_max(), self.air.mc_speed_max())
         self.air.set_hover_target((n, e), v)
         self.air.suspend_weathervane(False)
         heading, forward = self.heading_now(st), 0.0
         d = math.hypot(n - st.n, e - st.e)
-        if self.air.TRAVEL_BY_HEADING and d > 3.0:
+        wv = self.air.hover_heading(st)
+        if wv is not None:
+            heading = wv
+        elif self.air.travel_by_heading() and d > 3.0:
             heading = math.atan2(e - st.e, n - st.n)
             if abs(wrap(heading - st.yaw)) < math.radians(15.0):
                 forward = min(v, math.sqrt(2.0 * self.air.MC_DECEL_M_S2 * (d - 2.0)))

@@ -50,7 +50,7 @@ from .setpoints import Schedule
 # settings (all of them enter the cache key)
 
 SETTINGS = {
-    "version": 4,
+    "version": 5,
     "altitude_m": 100.0,
     "U_raise_m_s": 16.7,            # region 2 from here (paper: wing at max lift, canard raised)
     "canard_start_deg": 5.0,        # canard at the start of the transition (paper)
@@ -72,6 +72,26 @@ SETTINGS = {
     "max_lat": {"v": 0.5, "p": 0.2, "r": 0.2, "phi": 0.05, "psi": 0.1},
     "max_act_state": 1.0,           # actuator states (rad, or rad/s / 1000): nearly free
     "max_cmd": {"motor": 0.15, "surface": 0.5, "canard": 0.111},
+    # region 1 crosses the stall break of the wing's slipstream strips (4.4-6.6 m/s; no level trim
+    # keeps them attached past ~4.4 m/s, whatever theta and the canard): the plant's tangents change
+    # sign within a gust's speed, so a point's gains must hold every model within robust_window_m_s
+    # of its speed (region 1 only).  A point's own LQR is kept where the closed loop of every such
+    # model has its poles left of robust_abscissa_max (1/s); elsewhere the LQR design (over the
+    # weight scalings, the input sets and the window's models) with the least worst-case abscissa
+    # (docs/controller.md, cause 3; the first one that only met the bound was too sluggish for the
+    # scheduler's settling gates in turbulence)
+    "robust_window_m_s": 1.0,
+    "robust_abscissa_max": -0.3,
+    "robust_scales_qr": [[1.0, 1.0], [10.0, 1.0], [1.0, 0.1], [10.0, 0.1]],
+    "robust_inputs_long": [["Uc", "Uf", "Ue", "Uw_s", "Uf_s"], ["Uc", "Ue", "Uw_s", "Uf_s"],
+                           ["Uc", "Uw_s", "Uf_s"], ["Ue", "Uw_s", "Uf_s"]],
+    "robust_inputs_lat": [["Ur", "Ua_d", "Uw_d", "Uf_d"], ["Ur", "Uw_d", "Uf_d"], ["Ur", "Ua_d", "Uf_d"],
+                          ["Ur", "Uf_d"]],
+    "robust_model_stride": 2,
+    # the channels so designed: the lateral one (the falls were yaw departures); the longitudinal
+    # robust designs (the least worst-case abscissa, -0.56/s at 3.9 m/s) pitched the vehicle +-40 deg
+    # at 3.9 m/s in light turbulence (a limit cycle with the rotors saturated) where its own LQR flew
+    "robust_channels": ["lat"],
 }
 
 KIND = "tiltwing_lqr"
@@ -259,6 +279,16 @@ def trim_corridor(vehicle, settings: dict = SETTINGS) -> dict[str, np.ndarray]:
     return {"speed": speeds, "theta": out_th, "u": out_u, "x": out_x, "j": out_j, "power": out_p}
 
 
+def slipstream_stall_margin(vehicle, x: np.ndarray, u: np.ndarray) -> float:
+    """The least stall margin (rad) over the wing's strips in a rotor's slipstream at ``(x, u)``: the
+    vehicle's own ``OUT_STALL_MARGIN`` (wing) with the other panels' stall angles out of reach."""
+    from vehicle_models.tiltwing import C_ASTALL, C_GROUP, C_SLIP
+    pan = vehicle.params[1].copy()
+    pan[(pan[:, C_GROUP] != 1) | (pan[:, C_SLIP] < 0), C_ASTALL] = 10.0
+    params = (vehicle.params[0], pan) + tuple(vehicle.params[2:])
+    return float(type(vehicle).outputs_impl(0.0, x, u, params)[S.OUT_STALL_MARGIN])
+
+
 def _square_solve_hover(tm):
     from scipy.optimize import root
 
@@ -400,36 +430,102 @@ def gain_tables(vehicle, corridor: dict, settings: dict = SETTINGS) -> dict[str,
     """LQR at every trim point: K_long (n, 5, 11) and K_lat (n, 4, 9) on the transformed inputs.
 
     Stage 1 (U < 2.0 m/s, Table 3) uses only the rotor inputs: the surface rows of K are zero there.
-    Also returns the closed-loop poles (complex, padded with nan) and the speeds.
+    In region 1 (stage 2) a point's gains are chosen to hold the models of its neighbours too
+    (:func:`_robust_gains`; ``robust_long``, ``robust_lat`` flag the points whose own LQR did not).  Also returns the
+    closed-loop poles of each point's own model (complex, padded with nan) and ``worst_long``,
+    ``worst_lat``: the largest real part of a closed-loop pole over the models within the window.
     """
-    from .linear import jacobians
     st = settings
     n = len(corridor["speed"])
+    sp = corridor["speed"]
     Kl, Kt = np.zeros((n, 5, 11)), np.zeros((n, 4, 9))
     El = np.full((n, 11), np.nan + 0j)
     Et = np.full((n, 9), np.nan + 0j)
-    hz, hv = _steps()
     ln = [Z_NAMES[i] for i in LONG_Z]
     tn = [Z_NAMES[i] for i in LAT_Z]
     Ql = _weights(ln, st["max_long"], st)
     Qt = _weights(tn, st["max_lat"], st)
+    models = {"long": [], "lat": []}
     for i in range(n):
         status.progress("tilt-wing LQR gains", i + 1, n)
-        F, z0, v0 = reduced_model(vehicle, corridor["x"][i], corridor["u"][i], corridor["theta"][i])
-        A, B = jacobians(F, z0, v0, hz, hv)
-        stage2 = corridor["speed"][i] >= st["stage2_from_m_s"] - 1e-9
+        A, B = _design_model(vehicle, corridor, i)
+        models["long"].append((A[np.ix_(LONG_Z, LONG_Z)], B[np.ix_(LONG_Z, LONG_V2)]))
+        models["lat"].append((A[np.ix_(LAT_Z, LAT_Z)], B[np.ix_(LAT_Z, LAT_V2)]))
+        stage2 = sp[i] >= st["stage2_from_m_s"] - 1e-9
         vl, vt = (LONG_V2, LAT_V2) if stage2 else (LONG_V1, LAT_V1)
-        Al, Bl = A[np.ix_(LONG_Z, LONG_Z)], B[np.ix_(LONG_Z, vl)]
-        At, Bt = A[np.ix_(LAT_Z, LAT_Z)], B[np.ix_(LAT_Z, vt)]
-        K, _, E = lqr(Al, Bl, Ql, _rweights([V_NAMES[j] for j in vl], st))
-        rows = [LONG_V2.index(j) for j in vl]
-        Kl[i, rows] = K
-        El[i] = E
-        K, _, E = lqr(At, Bt, Qt, _rweights([V_NAMES[j] for j in vt], st))
-        rows = [LAT_V2.index(j) for j in vt]
-        Kt[i, rows] = K
-        Et[i] = E
-    return {"K_long": Kl, "K_lat": Kt, "poles_long": El, "poles_lat": Et}
+        Kl[i] = _lqr_rows(*models["long"][i], Ql, st, [LONG_V2.index(j) for j in vl], LONG_V2)
+        Kt[i] = _lqr_rows(*models["lat"][i], Qt, st, [LAT_V2.index(j) for j in vt], LAT_V2)
+    worst = {"long": np.zeros(n), "lat": np.zeros(n)}
+    robust = {"long": np.zeros(n, dtype=bool), "lat": np.zeros(n, dtype=bool)}
+    for name, K, Q, v2 in (("long", Kl, Ql, LONG_V2), ("lat", Kt, Qt, LAT_V2)):
+        sets = [[v2.index(VI[nm]) for nm in s] for s in st["robust_inputs_" + name]]
+        for i in range(n):
+            nb = robust_window(sp, i, st)
+            worst[name][i] = _worst_abscissa(models[name], nb, K[i])
+            stage1 = sp[i] < st["stage2_from_m_s"] - 1e-9
+            if name not in st["robust_channels"] or len(nb) == 1 or stage1 \
+                    or worst[name][i] <= st["robust_abscissa_max"]:
+                continue
+            K[i], worst[name][i] = _robust_gains(models[name], i, nb, Q, st, sets, v2)
+            robust[name][i] = True
+    for i in range(n):
+        El[i] = np.linalg.eigvals(models["long"][i][0] - models["long"][i][1] @ Kl[i])
+        Et[i] = np.linalg.eigvals(models["lat"][i][0] - models["lat"][i][1] @ Kt[i])
+    return {"K_long": Kl, "K_lat": Kt, "poles_long": El, "poles_lat": Et,
+            "worst_long": worst["long"], "worst_lat": worst["lat"],
+            "robust_long": robust["long"], "robust_lat": robust["lat"]}
+
+
+def _design_model(vehicle, corridor: dict, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of the reduced model (all 21 states, all 11 transformed inputs) at corridor point ``i``."""
+    from .linear import jacobians
+    hz, hv = _steps()
+    F, z0, v0 = reduced_model(vehicle, corridor["x"][i], corridor["u"][i], corridor["theta"][i])
+    return jacobians(F, z0, v0, hz, hv)
+
+
+def robust_window(speeds: np.ndarray, i: int, settings: dict = SETTINGS) -> list[int]:
+    """The corridor points whose models point ``i``'s gains must hold: region 1 (below ``U_raise``)
+    within ``robust_window_m_s`` of its speed; a region-2 point: itself."""
+    st = settings
+    u_r = st["U_raise_m_s"] - 1e-9
+    if speeds[i] >= u_r:
+        return [i]
+    w = st["robust_window_m_s"] + 1e-9
+    return [j for j in range(len(speeds)) if speeds[j] < u_r and abs(speeds[j] - speeds[i]) <= w]
+
+
+def _lqr_rows(A, B, Q, st, cols: list[int], v2: list[int], q_scale=1.0, r_scale=1.0) -> np.ndarray:
+    """LQR on the inputs ``cols`` (indices into ``v2``), as a full-width gain (other rows zero)."""
+    K = np.zeros((len(v2), A.shape[0]))
+    k, _, _ = lqr(A, B[:, cols], Q * q_scale, _rweights([V_NAMES[v2[j]] for j in cols], st) * r_scale)
+    K[cols] = k
+    return K
+
+
+def _worst_abscissa(models: list, nb: list[int], K: np.ndarray) -> float:
+    """The largest real part of a pole of ``A_j - B_j K`` over the models ``nb``."""
+    return max(float(np.max(np.linalg.eigvals(models[j][0] - models[j][1] @ K).real)) for j in nb)
+
+
+def _robust_gains(models: list, i: int, nb: list[int], Q, st, sets: list[list[int]], v2: list[int]):
+    """``(K, worst)``: of the LQR designs on the window's models (every ``robust_model_stride``-th,
+    nearest first) with each input set and weight scaling, the one with the least worst-case
+    abscissa over the models ``nb`` (the first of equals)."""
+    best = (math.inf, None)
+    k = st["robust_model_stride"]
+    cands = sorted((j for j in nb if (j - i) % k == 0), key=lambda j: (abs(j - i), j))
+    for qs, rs in st["robust_scales_qr"]:
+        for cols in sets:
+            for c in cands:
+                try:
+                    K = _lqr_rows(*models[c], Q, st, cols, v2, qs, rs)
+                except (ValueError, np.linalg.LinAlgError):
+                    continue
+                w = _worst_abscissa(models, nb, K)
+                if w < best[0]:
+                    best = (w, K)
+    return best[1], best[0]
 
 
 def build_tables(vehicle, settings: dict = SETTINGS) -> tuple[dict, dict]:
@@ -487,7 +583,23 @@ class TiltwingController:
     at that rate instead of stepping on the settling gates (the built-in autopilot's transitions in
     seconds, :mod:`sitl.autopilot.guidance`); ``hover_target`` (N, E m, set by a guidance layer) adds a
     velocity towards it at the hover trim.
+
+    ``hold_ground`` (set by a guidance layer, which flies position over the ground): the hover's
+    velocity reference is over the ground, ``v_hover - w`` through the air whichever trim is
+    flown; the trim index follows the speed setpoint (a travel's, over the ground) plus ``vw``, the
+    mean head wind along the heading setpoint (>= 0, rate limited at ``vw_rate_m_s2``): hovering
+    over a point in a wind is flight through the air at that speed; and the wing tilt, which the
+    paper's design schedules with the index and never feeds back, gets a PI on the speed over the
+    ground along the heading (:meth:`_tilt_feedback`).  Without it, on the corridor's slipstream
+    stall break (4.5-6 m/s, where the trims' wing tilt rises with speed, 65 -> 80 deg) the speed at
+    a fixed tilt runs away, and the travel's forward speed overshoots its stopping law (the robust
+    lateral gains hold it more weakly): the calm waypoint mission's RTL circled home at 8.7 m.
+    Off (the paper's scheduler, the scenario runs), a hover holds its air-relative trim and drifts
+    with the wind.  ``windy`` (``hold_ground`` in a mean wind of ``WIND_HOVER_M_S`` or more) is
+    the guidance's cue to weathervane.
     """
+
+    WIND_HOVER_M_S = 1.0
 
     def __init__(self, vehicle, speed: Schedule, altitude: Schedule, heading: Schedule,
                  physics_rate_hz: int, control_rate_hz: int = 250, ramp_m_s2: float | None = None):
@@ -501,6 +613,11 @@ class TiltwingController:
         self.hover_target: tuple[float, float] | None = None
         self.hover_speed_m_s, self.hover_accel_m_s2, self.k_hover_per_s = 2.0, 1.0, 0.4
         self.ki_hover_per_s2 = 0.05
+        self.hold_ground, self.windy = False, False
+        self.hover_cross_max_m_s = 5.0
+        self.hover_cross_min_m_s, self.k_cross_per_s = 1.0, 0.2
+        self.vw, self.vw_rate_m_s2 = 0.0, 1.0
+        self.k_tilt_p, self.k_tilt_i, self.tilt_i_max, self.tilt_i = 0.2, 0.1, 0.2, 0.0
         self._hv = [0.0, 0.0]
         self._hi = [0.0, 0.0]
         self.log_columns: list[str] = ["eps1", "eps2", "eps3", "eps4", "eps5", "eps6", "U_index", "U_ref_m_s"]
@@ -559,9 +676,18 @@ class TiltwingController:
         self.i_start = None
         self.n_switch = 0
 
-    def _hover_velocity_B(self, x: list) -> tuple[float, float, float]:
-        """The velocity reference towards ``hover_target`` in body axes (m/s): ``k_hover`` times the
-        horizontal distance, at most ``hover_speed_m_s``, its change limited to ``hover_accel_m_s2``."""
+    def _head_wind(self, psi: float) -> float:
+        """The mean wind against heading ``psi`` (rad), m/s, within [0, the corridor's top]."""
+        hw = -(self.wind[0] * math.cos(psi) + self.wind[1] * math.sin(psi))
+        return min(max(hw, 0.0), self.max_speed_m_s)
+
+    def _hover_velocity_B(self, x: list, psi_sp: float, u0: float) -> tuple[float, float, float]:
+        """The velocity reference towards ``hover_target`` in body axes (m/s), beyond the trim's own:
+        ``k_hover`` times the horizontal distance, at most ``hover_speed_m_s``, its change limited to
+        ``hover_accel_m_s2`` (``windy``: across the heading at most ``k_cross_per_s`` times the
+        distance across, within ``hover_cross_min_m_s``-``hover_cross_max_m_s``); with
+        ``hold_ground`` over the ground, the wind and the trim's air-relative ``u0`` m/s along
+        ``psi_sp`` taken out."""
         tn, te = self.hover_target
         dn, de = tn - x[0], te - x[1]
         # proportional on the distance, plus an integral (at most 1 m/s): the hover trim's LQR
@@ -573,17 +699,36 @@ class TiltwingController:
         d = math.hypot(dn, de)
         s = min(self.hover_speed_m_s, d)
         wn, we = (s * dn / d, s * de / d) if d > 1e-6 else (0.0, 0.0)
+        if self.windy:
+            # across the nose at most k_cross times the distance across (within hover_cross_min/max):
+            # at 4.5 m/s of head wind a 5 m/s sideways reference swung the hover +-15 m about a
+            # point 10 m across, yawing +-38 deg; a flat 2 m/s took 40-135 s to cross 70-220 m
+            c, sn = math.cos(psi_sp), math.sin(psi_sp)
+            a, b = wn * c + we * sn, -wn * sn + we * c
+            dc = abs(-(tn - x[0]) * sn + (te - x[1]) * c)
+            lim_c = min(max(self.k_cross_per_s * dc, self.hover_cross_min_m_s), self.hover_cross_max_m_s)
+            b = min(max(b, -lim_c), lim_c)
+            wn, we = a * c - b * sn, a * sn + b * c
         lim = self.hover_accel_m_s2 * self.dt
         hv = self._hv
         hv[0] += min(max(wn - hv[0], -lim), lim)
         hv[1] += min(max(we - hv[1], -lim), lim)
+        if self.hold_ground:
+            return rot_n2b(x[6], x[7], x[8], x[9], hv[0] - self.wind[0] - u0 * math.cos(psi_sp),
+                           hv[1] - self.wind[1] - u0 * math.sin(psi_sp), 0.0)
         return rot_n2b(x[6], x[7], x[8], x[9], hv[0], hv[1], 0.0)
 
     def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
         self._hv = [0.0, 0.0]
         self._hi = [0.0, 0.0]
         self.wind = [float(w) for w in self.vehicle.mean_wind_N]
-        self.i = self._index_of(math.hypot(x[3] - self.wind[0], x[4] - self.wind[1]))
+        self.windy = self.hold_ground and math.hypot(self.wind[0], self.wind[1]) >= self.WIND_HOVER_M_S
+        self.vw = self._head_wind(self._sched[2].value(t_us * 1e-6)) if self.hold_ground else 0.0
+        self.tilt_i = 0.0
+        if self.hold_ground and math.hypot(x[3], x[4]) < 1.0:
+            self.i = self._index_of(self.vw)    # at rest over the ground (a take-off): the hover's trim
+        else:
+            self.i = self._index_of(math.hypot(x[3] - self.wind[0], x[4] - self.wind[1]))
         self.u_ref = self.speed_list[self.i]
         self.i_start = self.i
         self.t_switch = t_us * 1e-6
@@ -610,8 +755,15 @@ class TiltwingController:
         du = ub - U0 * math.cos(th0)
         dv = vb
         dw = wb - U0 * math.sin(th0)
-        if self.hover_target is not None and i == 0:
-            cu, cv, cw = self._hover_velocity_B(x)
+        spd = self._sched[0].value(t)
+        if self.hold_ground:
+            lim = self.vw_rate_m_s2 * self.dt
+            self.vw += min(max(self._head_wind(psp) - self.vw, -lim), lim)
+            hover = self.hover_target is not None and spd == 0.0
+        else:
+            hover = self.hover_target is not None and i == 0
+        if hover:
+            cu, cv, cw = self._hover_velocity_B(x, psp, U0)
             du, dv, dw = du - cu, dv - cv, dw - cw
         else:
             self._hv[0] = self._hv[1] = 0.0
@@ -635,6 +787,10 @@ class TiltwingController:
         c = cref - da if c < cref - da else (min(c, cref + da))
         ul = [u0[0], c, u0[2] - vl[1], u0[3] - vl[2], u0[4] - vt[0], u0[5] - vt[1], u0[6] + vt[1],
               u0[7] - vl[3] - vt[2], u0[8] - vl[3] + vt[2], u0[9] - vl[4] - vt[3], u0[10] - vl[4] + vt[3]]
+        if self.hold_ground and self.hover_target is not None:
+            ul[0] += self._tilt_feedback(x, psp, spd)
+        else:
+            self.tilt_i = 0.0
         lo, hi = self.lo_l, self.hi_l
         for k in range(11):
             uk = ul[k]
@@ -659,7 +815,9 @@ class TiltwingController:
         e6 = t - self.t_switch
         ep = self.eps
         ep[0], ep[1], ep[2], ep[3], ep[4], ep[5] = e1, e2, e3, e4, e5, e6
-        it = self._index_of(self._sched[0].value(t))
+        if self.hold_ground:
+            spd = self._wind_speed_target(spd)
+        it = self._index_of(spd)
         if self.ramp is not None:
             # the guidance's scheduler: the trim index follows a speed reference ramped at
             # ramp_m_s2 towards the setpoint (no settling gates: a transition in seconds)
@@ -697,6 +855,33 @@ class TiltwingController:
             beta = abs(math.asin(vb / math.sqrt(vt2)))
             self.max_beta = max(self.max_beta, beta)
         return u
+
+    def _wind_speed_target(self, spd: float) -> float:
+        """The airspeed (m/s) the trim index follows (class docstring): hovering or travelling to
+        the hover target, the speed over the ground ``spd`` plus the head wind (the rest is the wing
+        tilt's, :meth:`_tilt_feedback`); any other flight no slower than the head wind (a back
+        transition ends in the hover)."""
+        return spd + self.vw if self.hover_target is not None else max(spd, self.vw)
+
+    def _tilt_feedback(self, x: list, psp: float, spd: float) -> float:
+        """The wing tilt's command beyond the trim's (1 = 90 deg) hovering or travelling to the
+        hover target: PI on the speed over the ground along the heading against ``spd`` plus the
+        hover's reference (too fast: the wing up, its thrust's forward part down); the integral
+        holds while the command is past the servo's range in its direction (no wind-up)."""
+        c, s = math.cos(psp), math.sin(psp)
+        e = (x[3] - self._hv[0]) * c + (x[4] - self._hv[1]) * s - spd
+        m = self.tilt_i_max
+        ti = min(max(self.tilt_i + self.k_tilt_i * e * self.dt, -m), m)
+        cmd = self.u0_l[self.i][0] + self.k_tilt_p * e + ti
+        if not self.lo_l[0] < cmd < self.hi_l[0] and abs(ti) > abs(self.tilt_i):
+            ti = self.tilt_i
+        self.tilt_i = ti
+        return self.k_tilt_p * e + ti
+
+    def hover_floor_m_s(self) -> float:
+        """The trim speed (m/s) a back transition ends at: the corridor's point nearest the head
+        wind with ``hold_ground``, else 0."""
+        return self.speed_list[self._index_of(self.vw)] if self.hold_ground else 0.0
 
     def log_values(self) -> list[float]:
         return self.eps + [float(self.i), float(self.speeds[self.i])]
