@@ -34,7 +34,8 @@ def cache(tmp_path_factory):
     mp.undo()
 
 
-def _hover(speed: float, frm_deg: float, target: tuple[float, float], t_s: float, hold: bool = True):
+def _hover(speed: float, frm_deg: float, target: tuple[float, float], t_s: float, hold: bool = True,
+           **attrs):
     """Hover at 100 m from rest at the origin, nose into a steady wind of ``speed`` m/s from ``frm_deg``,
     to ``target`` (N, E m); returns the positions (N, E, h) at the control rate and the commands."""
     v = Tiltwing()
@@ -44,6 +45,8 @@ def _hover(speed: float, frm_deg: float, target: tuple[float, float], t_s: float
     ctrl = tc.TiltwingController(v, Schedule(0.0), Schedule(100.0), Schedule(a), PHYS_HZ, ramp_m_s2=6.0)
     ctrl.hold_ground = hold
     ctrl.hover_speed_m_s = 5.0          # the guidance's (mc_speed_max: MPC_XY_CRUISE, at most 5 m/s)
+    for name, value in attrs.items():
+        setattr(ctrl, name, value)
     x = cor["x"][0].copy()
     x[S.QUAT] = euler_to_quat(0.0, float(cor["theta"][0]), a)
     x[3:6] = 0.0
@@ -99,18 +102,9 @@ def test_in_the_stall_break_band_the_wing_tilt_feedback_holds_the_hover(cache):
     """In 5 m/s the head wind's trim is on the slipstream stall break (4.5-6 m/s: the trim's wing
     tilt rises with speed, 65 -> 80 deg): at that fixed tilt the speed over the ground runs away
     (more than 20 m off in 40 s); the wing tilt's PI on it holds the point within 1 m."""
-    orig = tc.TiltwingController.__init__
-
-    def no_tilt(self, *a, **k):
-        orig(self, *a, **k)
-        self.k_tilt_p = self.k_tilt_i = 0.0
     track, _, _ = _hover(5.0, 0.0, (0.0, 0.0), 40.0)
     assert np.hypot(track[-400:, 0], track[-400:, 1]).max() < 1.0
-    tc.TiltwingController.__init__ = no_tilt
-    try:
-        track, _, _ = _hover(5.0, 0.0, (0.0, 0.0), 40.0)
-    finally:
-        tc.TiltwingController.__init__ = orig
+    track, _, _ = _hover(5.0, 0.0, (0.0, 0.0), 40.0, k_tilt_p=0.0, k_tilt_i=0.0)
     assert np.hypot(track[:, 0], track[:, 1]).max() > 20.0
 
 

@@ -89,7 +89,6 @@ class BuiltinAutopilot:
                         heading_of(x[S.QUAT]), math.sqrt(an * an + ae * ae + ad * ad), wn, we,
                         self.air.thrust_tilt(x[S.QUAT]))
 
-
     # --- ActuatorSource ------------------------------------------------------------------------------
     def reset(self, t_us: int, x: np.ndarray) -> np.ndarray:
         self.guidance.home_ne = (float(x[0]), float(x[1]))
