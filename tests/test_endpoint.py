@@ -492,3 +492,34 @@ def test_ground_truth_is_streamed_on_request_as_px4_does_with_a_simulator(gcs):
     # at rest the accelerometer reads 1 g upwards in body axes: |f| = 1000 mG, along the body's up
     assert math.sqrt(gt.xacc ** 2 + gt.yacc ** 2 + gt.zacc ** 2) == pytest.approx(1000.0, abs=30.0)
     assert gt.xacc > 950                        # the tailsitter stands on its tail: the nose (x) is up
+
+
+def test_telemetry_past_a_fields_range_is_clamped_not_a_crash():
+    """A built-in tilt-wing's upset in weather drew 350 A from its pack (bench/missions_campaign.py,
+    plan_south, 5 m/s light): SYS_STATUS's current is int16 centiamperes (at most 327.67 A) and the
+    pack failed the flight as an internal error.  Values outside a field's range are clamped to
+    it; a NaN velocity reads 0."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from sitl.autopilot.endpoint import TelemetryServer
+    ep = SimpleNamespace(src=SimpleNamespace(guidance=SimpleNamespace(ready=True)), failures={},
+                         battery_now=lambda: (12.97, 349.5, 953.2, 90), params={"BAT1_N_CELLS": 4},
+                         energy_hJ=lambda: 1.0e5)
+    tm = TelemetryServer(ep)
+    mav = mavlink.MAVLink(None)
+    for msg, field in ((tm.sys_status(), "current_battery"), (tm.battery(), "current_battery")):
+        back = mav.decode(bytearray(msg.pack(mav)))
+        assert getattr(back, field) == 32767
+    ep.battery_now = lambda: (12.97, -400.0, 953.2, 90)
+    assert mav.decode(bytearray(tm.sys_status().pack(mav))).current_battery == -32768
+    ep.battery_now = lambda: (12.97, 41.25, 953.2, 90)
+    assert mav.decode(bytearray(tm.sys_status().pack(mav))).current_battery == 4125     # in range: as before
+    ep.x = np.array([0.0, 0.0, -10.0, 400.0, math.nan, -2.5] + [1.0, 0.0, 0.0, 0.0] + [0.0] * 3)
+    ep.st = SimpleNamespace(yaw=0.0)
+    tm._geo = lambda: (47.0, 8.0, 500.0)
+    tm._down = lambda: -10.0
+    tm._ms = lambda: 1000
+    gp = mav.decode(bytearray(tm.global_position().pack(mav)))
+    assert (gp.vx, gp.vy, gp.vz) == (32767, 0, -250)

@@ -164,3 +164,21 @@ def test_the_summary_counts_passes_and_landings_and_gives_each_figures_range(tmp
     with open(out / "results.csv") as fh:
         table = list(csv.DictReader(fh))
     assert [r["ok"] for r in table] == ["True", "False", "True", "False"]
+
+
+def test_the_summary_counts_each_value_of_a_choice_parameter(tmp_path):
+    """summary.md has a table per ``choice`` parameter: samples, passes, came down below 1 m and the
+    largest altitude error per value (the tilt-wing sweep is judged per turbulence intensity)."""
+    sw = load_sweep(_sweep(tmp_path))
+    rows = [{"index": i, "seed": i, "initial.position_ned_m": "[0, 0, -50]", "duration_s": json.dumps(d),
+             "ok": ok, "message": "", "wall_s": 1.0, "max_altitude_error_m": err, "min_altitude_m": h}
+            for i, (d, ok, err, h) in enumerate(((2.0, True, 1.5, 40.0), (3.0, False, 49.0, 0.5),
+                                                 (2.0, False, 7.25, 30.0), (3.0, True, 2.0, 45.0),
+                                                 (3.0, True, 0.5, 48.0)))]
+    out = tmp_path / "out"
+    out.mkdir()
+    write_results(sw, rows, out)
+    md = (out / "summary.md").read_text()
+    assert "By `duration_s`:" in md
+    assert "| 2.0 | 2 | 1 | 0 | 7.25 |" in md
+    assert "| 3.0 | 3 | 2 | 1 | 49.00 |" in md

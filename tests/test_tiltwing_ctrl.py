@@ -255,3 +255,62 @@ def test_region1_gains_hold_the_trims_between_corridor_points(tables):
         At, Bt = A[np.ix_(tc.LAT_Z, tc.LAT_Z)], B[np.ix_(tc.LAT_Z, tc.LAT_V2)]
         for Kt in (g["K_lat"][i], g["K_lat"][i + 1], 0.5 * (g["K_lat"][i] + g["K_lat"][i + 1])):
             assert _abscissa(At, Bt, Kt) < -0.1, U
+
+
+def _scheduler(v, cor, i: int, speed_sp: float, t_s: float, perturb) -> tc.TiltwingController:
+    """The paper's scheduler alone: the controller fed the trim state of corridor point ``i`` with
+    ``perturb(t, x)`` applied at each control step (no physics: the state does not respond)."""
+    ctrl = tc.TiltwingController(v, Schedule(speed_sp), Schedule(100.0), Schedule(0.0), PHYSICS_HZ)
+    x0 = cor["x"][i].copy()
+    ctrl.reset(0, x0)
+    assert ctrl.i == i
+    for k in range(1, round(t_s / ctrl.dt) + 1):
+        x = x0.copy()
+        perturb(k * ctrl.dt, x)
+        ctrl.update(round(k * ctrl.dt * 1e6), x)
+    return ctrl
+
+
+def test_the_gates_see_through_a_zero_mean_gust_but_hold_on_a_loop_that_has_not_settled(tables):
+    """Table 1's eps2 < 0.1 rad/s read from the rates low-passed over GATE_TAU_S (0.5 s): a body
+    rate of 0.2 rad/s turning at 2 Hz (|omega| = 0.2 at every instant, zero mean; the filtered
+    magnitude 0.2 / sqrt(1 + (4 pi 0.5)^2) = 0.031) lets the index step every eps6 = 0.5 s, as
+    in still air; the same 0.2 rad/s held steady (a loop that has not settled) holds it."""
+    v, cor, _ = tables
+    i = int(np.argmin(np.abs(cor["speed"] - 10.0)))
+
+    def turning(t, x):
+        w = 2.0 * math.pi * 2.0 * t
+        x[S.RATE] = [0.2 * math.cos(w), 0.2 * math.sin(w), 0.0]
+
+    def steady(t, x):
+        x[S.RATE] = [0.2 / math.sqrt(2.0), 0.2 / math.sqrt(2.0), 0.0]
+
+    still = _scheduler(v, cor, i, 30.0, 5.0, lambda t, x: None)
+    gust = _scheduler(v, cor, i, 30.0, 5.0, turning)
+    held = _scheduler(v, cor, i, 30.0, 5.0, steady)
+    assert still.n_switch >= 8                      # 5 s / eps6 0.5 s, less the filter's start
+    assert gust.n_switch >= still.n_switch - 1
+    assert held.n_switch == 0 and held.i == i
+
+
+@pytest.mark.parametrize("lag_m_s, rescheduled", [(3.5, False), (7.0, True)])
+def test_an_upset_far_from_the_trim_is_rescheduled_to_the_speed_flown(tables, lag_m_s, rescheduled):
+    """RESCHEDULE_M_S (6 m/s): flying 7 m/s slower through the air than the index's 10 m/s trim
+    (a gust-made upset), the index goes to the trim nearest the speed flown (low-passed as the
+    gates are) once eps6 > 0.5 s; the
+    3.5 m/s that the calm transitions lag their index by leaves it alone."""
+    v, cor, _ = tables
+    i = int(np.argmin(np.abs(cor["speed"] - 10.0)))
+    u_trim = float(cor["speed"][i])
+
+    def slow(t, x):
+        x[S.VEL] = x[S.VEL] * (u_trim - lag_m_s) / u_trim
+
+    ctrl = _scheduler(v, cor, i, u_trim, 1.0 if rescheduled else 3.0, slow)
+    if rescheduled:
+        # the step from the trim's speed reaches the gate's low-pass (0.5 s) after ~0.8 s, at 3.9 m/s
+        assert ctrl.stats()["reschedules"] == 1
+        assert abs(float(cor["speed"][ctrl.i]) - (u_trim - lag_m_s)) <= 1.0
+    else:
+        assert ctrl.stats()["reschedules"] == 0 and ctrl.i == i

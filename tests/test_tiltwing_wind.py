@@ -131,3 +131,24 @@ def test_the_guidance_weathervanes_the_tilt_wing_in_a_wind(cache):
     ctrl.reset(0, x)
     assert not ctrl.windy and air.travel_by_heading() and air.hover_heading(st) is None
     assert ctrl.hover_floor_m_s() == 0.0 and air.heading_rate_max(False, 5.0) == pytest.approx(math.radians(10.0))
+
+
+def test_the_wing_tilt_feedback_stays_within_its_authority_of_the_trim(cache):
+    """The tilt PI's output is at most ``tilt_fb_max`` (0.25 of 90 deg) from the trim's tilt however
+    large the speed error, and its integral does not wind up there: unbounded, a travel's 4 m/s asked
+    along a heading that the weathervane swept took the wing from 80 to 0 deg at 5 m/s through the
+    air and the vehicle pitched up 45 deg (campaign plan_south, run 3; docs/controller.md)."""
+    v = Tiltwing()
+    ctrl = tc.TiltwingController(v, Schedule(0.0), Schedule(100.0), Schedule(0.0), PHYS_HZ, ramp_m_s2=6.0)
+    ctrl.hold_ground = True
+    ctrl.i = int(np.argmin(np.abs(np.asarray(ctrl.speed_list) - 5.0)))
+    x = [0.0] * 13
+    for e, sign in ((-8.0, -1.0), (8.0, 1.0)):          # 8 m/s slower / faster over the ground than asked
+        ctrl.tilt_i = 0.0
+        for _ in range(2000):                           # 8 s at 250 Hz
+            x[3] = e
+            fb = ctrl._tilt_feedback(x, 0.0, 0.0)
+        assert fb == pytest.approx(sign * ctrl.tilt_fb_max)
+        assert abs(ctrl.tilt_i) <= abs(ctrl.k_tilt_i * e * ctrl.dt) + 1e-12     # held from the first step
+    x[3] = 0.5
+    assert ctrl._tilt_feedback(x, 0.0, 0.0) == pytest.approx(ctrl.k_tilt_p * 0.5 + ctrl.tilt_i)

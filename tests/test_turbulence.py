@@ -401,3 +401,23 @@ def test_tiltwing_across_the_slipstream_stall_break_in_light_turbulence_and_a_cr
         rows = list(csv.DictReader(f))
     assert min(-float(r["down_m"]) for r in rows) > 95.0
     assert max(float(r["U_ref_m_s"]) for r in rows) == 8.0          # through the break to the 8 m/s trim
+
+
+@pytest.mark.parametrize("index, seed, wind", [(4, 1586522274, [1.332371, -1.363817, 0.0]),
+                                               (8, 396047450, [-5.768445, 5.69372, 0.0])])
+def test_tiltwing_transition_completes_in_moderate_turbulence(tmp_path, index, seed, wind):
+    """Issue 22 (missions/sweep_tiltwing_transition.toml, samples 4 and 8: moderate turbulence,
+    1.9 and 8.1 m/s of wind): the 0 -> 30 m/s transition completes within the scenario's run with
+    at most 10 m of altitude error.  At 2b794f8 neither had completed at 140 s: the gates waited
+    out a yaw excursion at 3.5 m/s (sample 4: 52 deg; 29 s held on eps3) and at 6 m/s (sample 8:
+    +-60 deg for 20 s), a 6.6 deg heading offset at 16.5 m/s that a long cross gust held for 25 s,
+    and the body-axis acceleration (eps5) at 27 m/s in every step of the last 10 s."""
+    from sitl.scenario import load_scenario
+    root = Path(__file__).resolve().parents[1]
+    sc = load_scenario(root / "missions" / "tiltwing_transition_0_30.toml",
+                       {"seed": seed, "environment.wind_ned_m_s": wind,
+                        "environment.turbulence": {"intensity": "moderate"}})
+    res = run_scenario(sc, tmp_path)
+    assert res.exit_code == 0, res.message
+    assert res.summary["source"]["transition_time_s"] is not None
+    assert res.summary["source"]["max_altitude_error_m"] <= 10.0

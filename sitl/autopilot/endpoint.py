@@ -178,6 +178,17 @@ def _finite(v: float, default: float = 0.0) -> float:
     return v if math.isfinite(v) else default
 
 
+def _field(v: float, scale: float, lo: int, hi: int) -> int:
+    """``v * scale`` rounded into a MAVLink integer field's range ``[lo, hi]`` (NaN: 0): the
+    physics may report what the field cannot hold (a tilt-wing's pack at 350 A in an upset, past
+    SYS_STATUS's int16 centiamperes), and a value outside it must not stop the simulation."""
+    x = v * scale
+    return 0 if not math.isfinite(x) else max(lo, min(hi, int(round(x))))
+
+
+I16, U16 = (-32768, 32767), (0, 65535)
+
+
 class Records:
     """Counters and the last few records (errors, stream-rate requests), bounded whatever the
     traffic: the counts grow, the lists keep their last ``keep`` entries.  Thread-safe."""
@@ -430,8 +441,8 @@ class TelemetryServer:
         if self.ep.failures.get("airspeed"):
             health &= ~mavlink.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
         v, a, used, rem = self.ep.battery_now()
-        return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, 250, int(v * 1000), int(a * 100),
-                                                  rem, 0, 0, 0, 0, 0, 0)
+        return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, 250, _field(v, 1000.0, 0, 65534),
+                                                  _field(a, 100.0, *I16), rem, 0, 0, 0, 0, 0, 0)
 
     def extended_sys_state(self):
         g = self.ep.src.guidance
@@ -463,8 +474,7 @@ class TelemetryServer:
         hdg = int(round(math.degrees(st.yaw) * 100.0)) % 36000
         return mavlink.MAVLink_global_position_int_message(
             self._ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
-            int(round(-self._down() * 1000.0)), int(round(x[3] * 100)), int(round(x[4] * 100)), int(round(x[5] * 100)),
-            hdg)
+            int(round(-self._down() * 1000.0)), *(_field(float(c), 100.0, *I16) for c in x[3:6]), hdg)
 
     def local_position(self):
         x = self.ep.x
@@ -501,9 +511,9 @@ class TelemetryServer:
     def battery(self):
         v, a, used, rem = self.ep.battery_now()
         n = max(1, int(self.ep.params["BAT1_N_CELLS"]))
-        cells = [int(round(1000.0 * v / n))] * n + [65535] * (10 - n)
+        cells = [_field(v / n, 1000.0, 0, 65534)] * n + [65535] * (10 - n)     # 65535: no cell
         return mavlink.MAVLink_battery_status_message(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
-                                                      32767, cells[:10], int(round(a * 100)), int(round(used)),
+                                                      32767, cells[:10], _field(a, 100.0, *I16), int(round(used)),
                                                       int(self.ep.energy_hJ()), rem)
 
     def home_position(self):
@@ -550,12 +560,12 @@ class TelemetryServer:
         bx = (1 - 2 * (qy * qy + qz * qz)) * fn + 2 * (qx * qy + w * qz) * fe + 2 * (qx * qz - w * qy) * fd
         by = 2 * (qx * qy - w * qz) * fn + (1 - 2 * (qx * qx + qz * qz)) * fe + 2 * (qy * qz + w * qx) * fd
         bz = 2 * (qx * qz + w * qy) * fn + 2 * (qy * qz - w * qx) * fe + (1 - 2 * (qx * qx + qy * qy)) * fd
-        mg = [max(-32768, min(32767, int(round(f / 9.80665 * 1000.0)))) for f in (bx, by, bz)]
-        air = max(0, min(65535, int(round(_finite(st.airspeed) * 100.0))))
+        mg = [_field(f, 1000.0 / 9.80665, *I16) for f in (bx, by, bz)]
+        air = _field(_finite(st.airspeed), 100.0, *U16)
         return mavlink.MAVLink_hil_state_quaternion_message(
             self._ms() * 1000, [w, qx, qy, qz], float(x[10]), float(x[11]), float(x[12]),
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
-            *(max(-32768, min(32767, int(round(float(v) * 100.0)))) for v in x[3:6]), air, air, *mg)
+            *(_field(float(v), 100.0, *I16) for v in x[3:6]), air, air, *mg)
 
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT; a text longer than 50 characters in MAVLink 2 chunks (one ``id``, ``chunk_seq``

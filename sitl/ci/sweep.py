@@ -301,11 +301,30 @@ def write_results(sw: Sweep, rows: list[dict], out: Path) -> None:
         if vals and c not in ("index", "seed"):
             lines.append(f"| {c} | {min(vals):.3f} | {float(np.median(vals)):.3f} | {max(vals):.3f} | "
                          f"{float(np.mean(vals)):.3f} |")
+    lines += _by_choice(sw, rows)
     failed = [r for r in rows if not r.get("ok")]
     if failed:
         lines += ["", "Failed samples:", ""] + [f"* {r['index']} (seed {r['seed']}): {r['message'][:160]}" for r in failed[:50]]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     _plots(sw, rows, out)
+
+
+def _by_choice(sw: Sweep, rows: list[dict]) -> list[str]:
+    """summary.md's tables of the samples per value of each ``choice`` parameter (a weather's
+    intensity, a fault's unit): samples, passed, came down below 1 m, the largest altitude error."""
+    lines: list[str] = []
+    for p in sw.params:
+        if p.dist != "choice":
+            continue
+        lines += ["", f"By `{p.key}`:", "", "| value | samples | passed | below 1 m | max altitude error, m |",
+                  "|---|---|---|---|---|"]
+        for v in p.spec["values"]:
+            group = [r for r in rows if r.get(p.key) == json.dumps(v)]
+            low = sum(1 for r in group if isinstance(r.get("min_altitude_m"), (int, float)) and r["min_altitude_m"] < 1.0)
+            errs = [r["max_altitude_error_m"] for r in group if isinstance(r.get("max_altitude_error_m"), (int, float))]
+            lines.append(f"| {json.dumps(v)} | {len(group)} | {sum(1 for r in group if r.get('ok'))} | {low} | "
+                         + (f"{max(errs):.2f} |" if errs else "- |"))
+    return lines
 
 
 def _numeric_inputs(sw: Sweep, rows) -> list[tuple[str, list[float]]]:

@@ -597,9 +597,25 @@ class TiltwingController:
     Off (the paper's scheduler, the scenario runs), a hover holds its air-relative trim and drifts
     with the wind.  ``windy`` (``hold_ground`` in a mean wind of ``WIND_HOVER_M_S`` or more) is
     the guidance's cue to weathervane.
+
+    The paper's gates (Table 1: eps1 velocity, eps2 rates, eps3 attitude, eps4 altitude, eps5
+    acceleration against the trim's) read each signed disturbance low-passed over
+    ``gate_tau_s`` (0.5 s) before the norm: the gates ask whether the closed loop has settled after
+    the last switch, and a gust's zero-mean response is not a loop that has not settled.  Read
+    instantaneously, light turbulence's rates and the body-axis acceleration (``omega x v`` alone
+    is 1 m/s^2 at 27 m/s for 0.04 rad/s of pitch rate) held the index for tens of seconds; in calm
+    air the filter moves the 0 -> 30 m/s transition from 108.3 to 109.0 s.  ``reschedule_m_s``
+    (6 m/s; the calm transitions lag their index by at most 3.5 m/s): when the speed flown through
+    the air (relative to the mean wind, low-passed as the gates are) is that far from the index's
+    trim, the index goes to the trim nearest the speed flown (``reschedules`` in :meth:`stats`): a
+    gust-made upset at the 5.5 m/s trim slowed the vehicle to 1.5 m/s, far outside the trim's
+    linearisation, and it tumbled for 100 s at that index (30 -> 0 m/s, 8 m/s cross wind,
+    moderate turbulence); re-scheduled, it recovers on the trim it flies at.
     """
 
     WIND_HOVER_M_S = 1.0
+    GATE_TAU_S = 0.5
+    RESCHEDULE_M_S = 6.0
 
     def __init__(self, vehicle, speed: Schedule, altitude: Schedule, heading: Schedule,
                  physics_rate_hz: int, control_rate_hz: int = 250, ramp_m_s2: float | None = None):
@@ -618,6 +634,9 @@ class TiltwingController:
         self.hover_cross_min_m_s, self.k_cross_per_s = 1.0, 0.2
         self.vw, self.vw_rate_m_s2 = 0.0, 1.0
         self.k_tilt_p, self.k_tilt_i, self.tilt_i_max, self.tilt_i = 0.2, 0.1, 0.2, 0.0
+        self.tilt_fb_max = 0.25
+        self.gate_tau_s = self.GATE_TAU_S
+        self.reschedule_m_s = self.RESCHEDULE_M_S
         self._hv = [0.0, 0.0]
         self._hi = [0.0, 0.0]
         self.log_columns: list[str] = ["eps1", "eps2", "eps3", "eps4", "eps5", "eps6", "U_index", "U_ref_m_s"]
@@ -653,7 +672,7 @@ class TiltwingController:
         self.wind = [0.0, 0.0, 0.0]
         self.t_switch = 0.0
         self.vb_prev = None
-        self.acc_f = 0.0
+        self._gate = [0.0] * 14
         self._reset_stats()
 
     # --- helpers ---
@@ -675,6 +694,7 @@ class TiltwingController:
         self.max_beta = 0.0
         self.i_start = None
         self.n_switch = 0
+        self.n_reschedule = 0
 
     def _head_wind(self, psi: float) -> float:
         """The mean wind against heading ``psi`` (rad), m/s, within [0, the corridor's top]."""
@@ -733,7 +753,7 @@ class TiltwingController:
         self.i_start = self.i
         self.t_switch = t_us * 1e-6
         self.vb_prev = None
-        self.acc_f = 0.0
+        self._gate = [0.0] * 14
         self._reset_stats()
         self.i_start = self.i
         return self.update(t_us, x)
@@ -800,18 +820,25 @@ class TiltwingController:
                 ul[k] = hi[k]
         u = np.array(ul)
         # --- reference scheduler (Fig. 9) ---
+        # the gates read each signed disturbance low-passed over gate_tau_s (class docstring),
+        # started at the first step's values
+        g = self._gate
         if self.vb_prev is not None:
             ax = (ub - self.vb_prev[0]) / self.dt
             ay = (vb - self.vb_prev[1]) / self.dt
             az = (wb - self.vb_prev[2]) / self.dt
-            acc = math.sqrt(ax * ax + ay * ay + az * az)
-            self.acc_f += (acc - self.acc_f) * (self.dt / (self.dt + 0.02))
+            a = self.dt / (self.dt + self.gate_tau_s)
+        else:
+            ax = ay = az = 0.0
+            a = 1.0
         self.vb_prev = (ub, vb, wb)
-        e1 = math.sqrt(du * du + dv * dv + dw * dw)
-        e2 = math.sqrt(p * p + q * q + r * r)
-        e3 = math.sqrt(phi * phi + dth * dth + dpsi * dpsi)
-        e4 = abs(dh)
-        e5 = self.acc_f
+        for k, v in enumerate((du, dv, dw, p, q, r, phi, dth, dpsi, dh, ax, ay, az, math.hypot(ub, wb))):
+            g[k] += (v - g[k]) * a
+        e1 = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+        e2 = math.sqrt(g[3] * g[3] + g[4] * g[4] + g[5] * g[5])
+        e3 = math.sqrt(g[6] * g[6] + g[7] * g[7] + g[8] * g[8])
+        e4 = abs(g[9])
+        e5 = math.sqrt(g[10] * g[10] + g[11] * g[11] + g[12] * g[12])
         e6 = t - self.t_switch
         ep = self.eps
         ep[0], ep[1], ep[2], ep[3], ep[4], ep[5] = e1, e2, e3, e4, e5, e6
@@ -836,6 +863,11 @@ class TiltwingController:
             elif self.t_first is not None and self.t_end is None and self.u_ref == tgt and e1 < SETTLE_SPEED_M_S:
                 self.t_end = t
                 self.end_x = (x[0], x[1], x[S.I_ENERGY])
+        elif self.reschedule_m_s and e6 > 0.5 and abs(self._gate[13] - self.speed_list[i]) > self.reschedule_m_s:
+            self.i = self._index_of(self._gate[13])
+            self.t_switch = t
+            self.n_switch += 1
+            self.n_reschedule += 1
         elif it != i and e1 < 8.0 and e2 < 0.1 and e3 < 0.1 and e4 < 6.0 and e5 < 1.0 and e6 > 0.5:
             if self.t_first is None:
                 self.t_first = t
@@ -849,7 +881,7 @@ class TiltwingController:
             self.t_end = t
             self.end_x = (x[0], x[1], x[S.I_ENERGY])
         # --- statistics ---
-        self.max_alt_err = max(self.max_alt_err, e4)
+        self.max_alt_err = max(self.max_alt_err, abs(dh))
         vt2 = ub * ub + vb * vb + wb * wb
         if vt2 > 9.0:
             beta = abs(math.asin(vb / math.sqrt(vt2)))
@@ -867,16 +899,22 @@ class TiltwingController:
         """The wing tilt's command beyond the trim's (1 = 90 deg) hovering or travelling to the
         hover target: PI on the speed over the ground along the heading against ``spd`` plus the
         hover's reference (too fast: the wing up, its thrust's forward part down); the integral
-        holds while the command is past the servo's range in its direction (no wind-up)."""
+        holds while the command is past the servo's range in its direction (no wind-up).  The
+        feedback is at most ``tilt_fb_max`` (0.25: 22.5 deg) from the trim's tilt: unbounded, a
+        travel's 4 m/s asked along a heading that the weathervane was sweeping at 30 deg/s took
+        the wing from 80 to 0 deg at 5 m/s of airspeed, a state no trim is near, and the vehicle
+        pitched up 45 deg and rolled 53 (campaign plan_south, 5 m/s light, run 3)."""
         c, s = math.cos(psp), math.sin(psp)
         e = (x[3] - self._hv[0]) * c + (x[4] - self._hv[1]) * s - spd
         m = self.tilt_i_max
         ti = min(max(self.tilt_i + self.k_tilt_i * e * self.dt, -m), m)
-        cmd = self.u0_l[self.i][0] + self.k_tilt_p * e + ti
-        if not self.lo_l[0] < cmd < self.hi_l[0] and abs(ti) > abs(self.tilt_i):
+        fb = self.k_tilt_p * e + ti
+        cmd = self.u0_l[self.i][0] + fb
+        f = self.tilt_fb_max
+        if (not self.lo_l[0] < cmd < self.hi_l[0] or abs(fb) > f) and abs(ti) > abs(self.tilt_i):
             ti = self.tilt_i
         self.tilt_i = ti
-        return self.k_tilt_p * e + ti
+        return min(max(self.k_tilt_p * e + ti, -f), f)
 
     def hover_floor_m_s(self) -> float:
         """The trim speed (m/s) a back transition ends at: the corridor's point nearest the head
@@ -892,6 +930,7 @@ class TiltwingController:
     def stats(self) -> dict:
         out = {"U_index": self.i, "U_ref_m_s": float(self.speeds[self.i]), "index_switches": self.n_switch,
                "max_altitude_error_m": self.max_alt_err, "max_sideslip_deg": math.degrees(self.max_beta),
+               "reschedules": self.n_reschedule,
                "transition_complete": self.t_end is not None,
                "transition_time_s": None, "horizontal_distance_m": None, "energy_mAh": None}
         if self.t_end is not None:
