@@ -298,8 +298,8 @@ def test_the_gates_see_through_a_zero_mean_gust_but_hold_on_a_loop_that_has_not_
 def test_an_upset_far_from_the_trim_is_rescheduled_to_the_speed_flown(tables, lag_m_s, rescheduled):
     """RESCHEDULE_M_S (6 m/s): flying 7 m/s slower through the air than the index's 10 m/s trim
     (a gust-made upset), the index goes to the trim nearest the speed flown (low-passed as the
-    gates are) once eps6 > 0.5 s; the
-    3.5 m/s that the calm transitions lag their index by leaves it alone."""
+    gates are) once eps6 > 0.5 s; the 3.5 m/s that the calm transitions lag their index by leaves
+    it alone."""
     v, cor, _ = tables
     i = int(np.argmin(np.abs(cor["speed"] - 10.0)))
     u_trim = float(cor["speed"][i])
