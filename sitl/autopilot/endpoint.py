@@ -561,7 +561,7 @@ class TelemetryServer:
         by = 2 * (qx * qy - w * qz) * fn + (1 - 2 * (qx * qx + qz * qz)) * fe + 2 * (qy * qz + w * qx) * fd
         bz = 2 * (qx * qz + w * qy) * fn + 2 * (qy * qz - w * qx) * fe + (1 - 2 * (qx * qx + qy * qy)) * fd
         mg = [_field(f, 1000.0 / 9.80665, *I16) for f in (bx, by, bz)]
-        air = _field(_finite(st.airspeed), 100.0, *U16)
+        air = _field(st.airspeed, 100.0, *U16)          # NaN (a failed sensor): 0
         return mavlink.MAVLink_hil_state_quaternion_message(
             self._ms() * 1000, [w, qx, qy, qz], float(x[10]), float(x[11]), float(x[12]),
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),

@@ -863,8 +863,8 @@ class TiltwingController:
             elif self.t_first is not None and self.t_end is None and self.u_ref == tgt and e1 < SETTLE_SPEED_M_S:
                 self.t_end = t
                 self.end_x = (x[0], x[1], x[S.I_ENERGY])
-        elif self.reschedule_m_s and e6 > 0.5 and abs(self._gate[13] - self.speed_list[i]) > self.reschedule_m_s:
-            self.i = self._index_of(self._gate[13])
+        elif self.reschedule_m_s and e6 > 0.5 and abs(g[13] - self.speed_list[i]) > self.reschedule_m_s:
+            self.i = self._index_of(g[13])
             self.t_switch = t
             self.n_switch += 1
             self.n_reschedule += 1
