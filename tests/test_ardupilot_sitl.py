@@ -119,6 +119,14 @@ def test_arduplane_flies_the_tiltwing_through_the_shipped_plan(tmp_path, wind_ne
     assert min(r["airspeed_m_s"] for r in legs) > 20.0 and max(abs(r["pitch_deg"]) for r in legs) < 10.0
     assert min(-r["down_m"] for r in legs) > 20.0
     assert "Land complete" in texts
+    if wind_ned_m_s:
+        # the descent holds the landing point against the wind by tilting the wing forward, the nose
+        # near level (Q_FWD_THR_USE, the nose within Q_FWD_PIT_LIM 3 deg): without it the whole
+        # vehicle leaned into the wind, its vertical wing broadside to it (docs/ardupilot.md)
+        down = [r for r in rows if texts["Land descend started"] <= r["t_s"] <= texts["Land final started"]]
+        assert down and min(r["pitch_deg"] for r in down) > -10.0, min(r["pitch_deg"] for r in down)
+        tilt = sorted(r["act_wing_tilt"] for r in down)
+        assert tilt[len(tilt) // 2] < math.radians(86.0), math.degrees(tilt[len(tilt) // 2])
     end = rows[-1]
     assert math.hypot(end["north_m"], end["east_m"]) < 5.0 and -end["down_m"] < 1.0
     assert abs(_touchdown(rows)["pitch_deg"]) < 10.0
