@@ -115,6 +115,40 @@ def test_the_back_transition_starts_its_stopping_distance_before_the_point(decel
     assert v * v / (2.0 * decel) - v * g.period_s <= d <= v * v / (2.0 * decel)
 
 
+def _approach(task, g, offset_rad: float, v: float = 30.0, tau_s: float = 2.0, t_max: float = 120.0):
+    """Fly ``task`` with a point-mass airframe whose heading follows its command through a first-order
+    lag ``tau_s`` and settles ``offset_rad`` off it (a heading loop with a steady error), at ``v`` m/s,
+    from 1500 m south and 400 m east of the point. Returns (time the back transition began or None,
+    the course error from the bearing then, rad, the distance flown)."""
+    n, e, psi, flown = -1500.0, 400.0, 0.0, 0.0
+    dt = g.period_s
+    for k in range(int(t_max / dt)):
+        st = _st(n=n, e=e, vn=v * math.cos(psi), ve=v * math.sin(psi), yaw=psi, airspeed=v, t=k * dt)
+        task.step(g, st)
+        if task.trans is not None:
+            return k * dt, wrap(psi - math.atan2(task.e - e, task.n - n)), flown
+        psi += dt / tau_s * wrap(g.air.heading.v + offset_rad - psi)
+        n, e, flown = n + v * math.cos(psi) * dt, e + v * math.sin(psi) * dt, flown + v * dt
+    return None, math.nan, flown
+
+
+@pytest.mark.parametrize("offset_deg", [-35.0, 20.0, 35.0])
+def test_the_approach_corrects_a_heading_loops_steady_error_and_transitions_on_its_first_pass(offset_deg):
+    """A heading loop that settles 20-35 deg off its command (the built-in tilt-wing's was 13-16 deg
+    off in 5 m/s of wind, and homed 21-30 deg off the bearing): the approach's course loop brings
+    the course onto the bearing, so the back transition begins on the first pass, within 30 deg,
+    after about the straight-line distance. Without the loop (HOMING_KI 0) a 35 deg error is never
+    aligned: it flies out and back for the whole two minutes."""
+    g = _guidance(VT_B_DEC_MSS=2.0)
+    t, err, flown = _approach(BackTransitionAt(0.0, 0.0, 30.0), g, math.radians(offset_deg))
+    assert t is not None and abs(err) < math.radians(30.0)
+    assert flown < 1.2 * math.hypot(1500.0, 400.0)
+    if abs(offset_deg) > 30.0:
+        bare = BackTransitionAt(0.0, 0.0, 30.0)
+        bare.HOMING_KI = 0.0
+        assert _approach(bare, _guidance(VT_B_DEC_MSS=2.0), math.radians(offset_deg))[0] is None
+
+
 @pytest.mark.parametrize("radius, clockwise", [(80.0, True), (-80.0, False)])
 def test_a_loiter_circles_clockwise_for_a_positive_radius(radius, clockwise):
     """MAVLink NAV_LOITER_*: a radius > 0 loiters clockwise (seen from above), < 0 counter-clockwise.

@@ -983,6 +983,14 @@ class BackTransitionAt(Task):
     it once the course points at it (within 30 deg); closer than that and not pointing at it, or
     within ``2 R`` and more than 60 deg off (where homing would circle it), fly straight on until
     ``d_stop + R`` away (``R`` the radius it turns at), then home again.
+
+    Homing closes a course loop around the airframe's heading loop: the course commanded is the
+    bearing plus ``bias``, ``d bias/dt = HOMING_KI wrap(bearing - course)`` while the course is
+    within ``HOMING_NEAR`` of the bearing (held outside it, as in a turn), ``|bias| <=
+    HOMING_BIAS_MAX``. Without it the built-in tilt-wing, whose wing-borne heading settled 13-16 deg
+    off its command in 5 m/s of wind and light turbulence, came in 21-30 deg off the bearing from
+    500 m, was not aligned at ``d_stop`` and flew out 894 m and back before its back transition
+    (disarmed 172.9 s after the RTL; issue 22).
     Done when it hovers."""
     n: float
     e: float
@@ -991,6 +999,12 @@ class BackTransitionAt(Task):
     outbound: bool = False
     out_course: float = 0.0
     trans: Transition | None = None
+    bias: float = 0.0
+    t_prev: float | None = None
+
+    HOMING_KI = 0.1                     # 1/s
+    HOMING_NEAR = math.radians(45.0)
+    HOMING_BIAS_MAX = math.radians(30.0)
 
     def step(self, g, st):
         if self.trans is not None:
@@ -1007,6 +1021,7 @@ class BackTransitionAt(Task):
         if self.outbound:
             if d > d_stop + r_turn:
                 self.outbound = False
+            self.t_prev = None
             g.cruise(st, self.out_course, self.alt_m)
             return False
         if d < 2.0 * r_turn and err > math.radians(60.0) and d > d_stop:
@@ -1024,5 +1039,10 @@ class BackTransitionAt(Task):
             self.outbound, self.out_course = True, course
             g.cruise(st, course, self.alt_m)
             return False
-        g.cruise(st, brg, self.alt_m)
+        dt = 0.0 if self.t_prev is None else min(max(st.t - self.t_prev, 0.0), 1.0)
+        self.t_prev = st.t
+        e_chi = wrap(brg - course)
+        if abs(e_chi) < self.HOMING_NEAR and st.ground_speed > 1.0:
+            self.bias = max(-self.HOMING_BIAS_MAX, min(self.HOMING_BIAS_MAX, self.bias + self.HOMING_KI * e_chi * dt))
+        g.cruise(st, brg + self.bias, self.alt_m)
         return False
