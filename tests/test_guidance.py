@@ -1,6 +1,7 @@
 """The built-in guidance's laws one step at a time, against a stand-in airframe (no physics): the
 wind triangle of a crab into a crosswind, PX4's landing descent rates either side of
-MPC_LAND_ALT2, the back transition started V^2 / (2 VT_B_DEC_MSS) before its point, the
+MPC_LAND_ALT2, the back transition started V^2 / (2 VT_B_DEC_MSS) before its point (and on the
+first pass where the heading loop settles off its command: the approach's course loop), the
 direction of a loiter (MAVLink: radius > 0 clockwise) and the path following's vector fields,
 which turn towards the path from either side; and the mission items' parameters as MAVLink
 defines them (NAV_WAYPOINT: param1 hold time, param2 acceptance radius)."""
