@@ -1000,7 +1000,6 @@ class BackTransitionAt(Task):
     out_course: float = 0.0
     trans: Transition | None = None
     bias: float = 0.0
-    t_prev: float | None = None
 
     HOMING_KI = 0.1                     # 1/s
     HOMING_NEAR = math.radians(45.0)
@@ -1021,7 +1020,6 @@ class BackTransitionAt(Task):
         if self.outbound:
             if d > d_stop + r_turn:
                 self.outbound = False
-            self.t_prev = None
             g.cruise(st, self.out_course, self.alt_m)
             return False
         if d < 2.0 * r_turn and err > math.radians(60.0) and d > d_stop:
@@ -1039,10 +1037,8 @@ class BackTransitionAt(Task):
             self.outbound, self.out_course = True, course
             g.cruise(st, course, self.alt_m)
             return False
-        dt = 0.0 if self.t_prev is None else min(max(st.t - self.t_prev, 0.0), 1.0)
-        self.t_prev = st.t
         e_chi = wrap(brg - course)
         if abs(e_chi) < self.HOMING_NEAR and st.ground_speed > 1.0:
-            self.bias = max(-self.HOMING_BIAS_MAX, min(self.HOMING_BIAS_MAX, self.bias + self.HOMING_KI * e_chi * dt))
+            self.bias = max(-self.HOMING_BIAS_MAX, min(self.HOMING_BIAS_MAX, self.bias + self.HOMING_KI * e_chi * g.period_s))
         g.cruise(st, brg + self.bias, self.alt_m)
         return False
